@@ -1,0 +1,131 @@
+"""Creating, labelling and distributing DMPlex meshes.
+
+Every mesh is built serially on rank 0 (the other ranks hold an empty DMPlex), labelled
+there, then distributed by a graph partitioner chosen from PETSc's options
+(``-petscpartitioner_type``, ptscotch by default when PETSc has it).
+"""
+
+import numpy as np
+
+from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError, stratum
+from plexem.petsc import init
+
+PETSc = init()
+
+
+def _default_partitioner():
+    for name in ("parmetis", "ptscotch"):
+        if PETSc.Sys.hasExternalPackage(name):
+            return name
+    return "simple"
+
+
+def distribute(dm, overlap=0):
+    """Distribute ``dm`` in place with the partitioner from the options database.
+
+    The partitioner type comes from ``-petscpartitioner_type`` (default: parmetis or
+    ptscotch, whichever PETSc has).  Labels travel with the points.  Returns ``dm``.
+    """
+    if dm.comm.getSize() == 1:
+        return dm
+    opts = PETSc.Options()
+    if not opts.hasName("petscpartitioner_type"):
+        opts.setValue("petscpartitioner_type", _default_partitioner())
+    part = dm.getPartitioner()
+    part.setFromOptions()
+    dm.distribute(overlap=overlap)
+    return dm
+
+
+def face_centroids(dm, faces):
+    """Centroids of the given face points (mean of their vertices) on this rank."""
+    vstart, vend = dm.getDepthStratum(0)
+    csec = dm.getCoordinateSection()
+    carr = dm.getCoordinatesLocal().getArray(readonly=True)
+    out = np.empty((len(faces), 3))
+    for k, f in enumerate(faces):
+        cl = dm.getTransitiveClosure(f)[0]
+        vs = cl[(cl >= vstart) & (cl < vend)]
+        out[k] = np.mean([carr[csec.getOffset(v):csec.getOffset(v) + 3] for v in vs], axis=0)
+    return out
+
+
+def boundary_faces(dm):
+    """Points of the faces on the boundary of a serial DMPlex (support of size one)."""
+    dm.createLabel("__boundary")
+    dm.markBoundaryFaces("__boundary", 1)
+    faces = stratum(dm, "__boundary")
+    dm.removeLabel("__boundary")
+    return faces
+
+
+def label_points(dm, name, points):
+    """Give ``points`` label ``name`` with value 1 (creating the label on every rank)."""
+    if not dm.hasLabel(name):
+        dm.createLabel(name)
+    label = dm.getLabel(name)
+    for p in points:
+        label.setValue(int(p), 1)
+
+
+def create_box(faces, lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0), comm=None,
+               distribute_mesh=True, name="box", check=True):
+    """A structured box of hexahedra with ``faces`` = (nx, ny, nz) cells.
+
+    The six faces carry the labels xmin, xmax, ymin, ymax, zmin, zmax.
+    """
+    comm = comm or PETSc.COMM_WORLD
+    faces = [int(n) for n in faces]
+    if len(faces) != 3 or min(faces) < 1:
+        raise MeshError(f"box cell counts must be three positive integers, got {faces}")
+    lower = np.asarray(lower, dtype=float)
+    upper = np.asarray(upper, dtype=float)
+    if np.any(upper <= lower):
+        raise MeshError(f"box upper corner {upper.tolist()} must exceed lower {lower.tolist()}")
+    rank0 = comm.getRank() == 0
+    # Built on rank 0 only; distribute() spreads it with the partitioner.
+    dm = _serial_box(faces, lower, upper, comm)
+    for lname in BOX_FACE_NAMES:
+        dm.createLabel(lname)
+    if rank0:
+        bfaces = boundary_faces(dm)
+        cent = face_centroids(dm, bfaces)
+        tol = 1e-10 * np.max(upper - lower)
+        for k, lname in enumerate(BOX_FACE_NAMES):
+            axis, side = divmod(k, 2)
+            plane = upper[axis] if side else lower[axis]
+            label_points(dm, lname, bfaces[np.abs(cent[:, axis] - plane) < tol])
+    if distribute_mesh:
+        distribute(dm)
+    return Mesh(dm, name=name, check=check)
+
+
+def _serial_box(faces, lower, upper, comm):
+    """Hexahedral box on rank 0 from a cell list (other ranks: no cells)."""
+    nx, ny, nz = faces
+    rank0 = comm.getRank() == 0
+    if rank0:
+        xs = [np.linspace(lower[d], upper[d], faces[d] + 1) for d in range(3)]
+        X, Y, Z = np.meshgrid(*xs, indexing="ij")
+        coords = np.column_stack([X.ravel(order="F"), Y.ravel(order="F"), Z.ravel(order="F")])
+        vid = np.arange((nx + 1) * (ny + 1) * (nz + 1)).reshape(
+            (nx + 1, ny + 1, nz + 1), order="F")
+        i, j, k = np.meshgrid(np.arange(nx), np.arange(ny), np.arange(nz), indexing="ij")
+        i, j, k = i.ravel(order="F"), j.ravel(order="F"), k.ravel(order="F")
+        vtk = np.column_stack([vid[i, j, k], vid[i + 1, j, k], vid[i + 1, j + 1, k],
+                               vid[i, j + 1, k], vid[i, j, k + 1], vid[i + 1, j, k + 1],
+                               vid[i + 1, j + 1, k + 1], vid[i, j + 1, k + 1]])
+    else:
+        coords = np.zeros((0, 3))
+        vtk = np.zeros((0, 8), dtype=np.int64)
+    return dm_from_cells(vtk, coords, comm)
+
+
+def dm_from_cells(vtk_cells, coords, comm):
+    """An interpolated DMPlex of hexahedra from VTK-ordered cells (rank 0 holds them all)."""
+    from plexem.fem.reference import PETSC_TO_VTK_HEX
+
+    cells = np.ascontiguousarray(np.asarray(vtk_cells)[:, PETSC_TO_VTK_HEX], dtype=PETSc.IntType)
+    coords = np.ascontiguousarray(coords, dtype=np.float64)
+    dm = PETSc.DMPlex().createFromCellList(3, cells, coords, interpolate=True, comm=comm)
+    return dm

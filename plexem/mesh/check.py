@@ -1,0 +1,33 @@
+"""Mesh checks: every cell must have a positive Jacobian at every quadrature point."""
+
+import numpy as np
+
+from plexem.fem.geometry import cell_geometry
+from plexem.fem.reference import Quadrature, XI_NODES
+from plexem.mesh.core import MeshError
+
+
+def check_jacobians(mesh, order=2):
+    """Raise MeshError on every rank if some cell has det J <= 0 at a Gauss point or a vertex.
+
+    The message names the first bad cell (global number) and its vertex coordinates.
+    """
+    quad = Quadrature(order)
+    pts = np.vstack([quad.points, XI_NODES])
+    from plexem.fem.reference import q1_basis
+
+    _, dphi = q1_basis(pts)
+    _, detj = cell_geometry(mesh.coordinates, mesh.cell_vertices, dphi)
+    bad = np.flatnonzero((detj <= 0).any(axis=1)) if mesh.num_cells else np.zeros(0, int)
+    nbad = mesh.comm.allreduce(len(bad))
+    if nbad:
+        msg = None
+        if len(bad):
+            c = bad[0]
+            verts = mesh.coordinates[mesh.cell_vertices[c]]
+            vlist = "; ".join(f"({x:.6g}, {y:.6g}, {z:.6g})" for x, y, z in verts)
+            msg = (f"{mesh.name}: {nbad} cell(s) with a non-positive Jacobian (inverted or "
+                   f"degenerate); first: cell {int(mesh.cell_global[c])} (min det J = "
+                   f"{detj[c].min():.3e}) with vertices {vlist}")
+        msgs = [m for m in mesh.comm.allgather(msg) if m]
+        raise MeshError(msgs[0])

@@ -1,0 +1,203 @@
+"""The Mesh object: a distributed, interpolated DMPlex of hexahedra plus the arrays that
+the compiled assembly needs, computed once.
+
+Conventions (every other module relies on them):
+- Local vertex i is DMPlex point vStart + i; ``coordinates[i]`` is its position.
+- ``cell_vertices[c]`` lists the 8 local vertices of local cell c (point cStart + c) in the
+  VTK/gmsh order: bottom face (0,1,2,3) counter-clockwise seen from above, top face (4..7)
+  above it.  DMPlex orders the bottom face the other way round (closure order
+  0,3,2,1,4,5,6,7 of ours), see ``PETSC_TO_VTK_HEX``.
+- Named boundary parts and cell regions are DMLabels with that name and value 1 on the
+  faces (height 1) or cells (height 0) they contain.
+"""
+
+import numpy as np
+
+from plexem.fem.reference import HEX_FACES, PETSC_TO_VTK_HEX  # noqa: F401
+from plexem.petsc import init
+
+PETSc = init()
+
+# Names of the six faces of a box, in HEX_FACES order.
+BOX_FACE_NAMES = ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")
+
+
+class MeshError(ValueError):
+    """Bad mesh input: a message naming the file, label or cell and what was expected."""
+
+
+def set_local_section(dm, section):
+    """DMSetLocalSection under its current name (petsc4py < 3.19 calls it setSection)."""
+    setter = getattr(dm, "setLocalSection", None) or dm.setSection
+    setter(section)
+
+
+def get_local_section(dm):
+    getter = getattr(dm, "getLocalSection", None) or dm.getSection
+    return getter()
+
+
+def stratum(dm, name, value=1):
+    """Points of label ``name`` with ``value`` on this rank, as an int array (empty if none).
+
+    (An empty stratum's IS has no array: asking it for indices crashes petsc4py 3.18.)
+    """
+    if not dm.hasLabel(name) or dm.getStratumSize(name, value) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.asarray(dm.getStratumIS(name, value).getIndices(), dtype=np.int64).copy()
+
+
+def _cell_vertices(dm):
+    cstart, cend = dm.getHeightStratum(0)
+    vstart, vend = dm.getDepthStratum(0)
+    ncells = cend - cstart
+    out = np.empty((ncells, 8), dtype=np.int32)
+    for c in range(cstart, cend):
+        closure = dm.getTransitiveClosure(c)[0]
+        verts = closure[(closure >= vstart) & (closure < vend)]
+        if verts.size != 8:
+            raise MeshError(f"cell {c - cstart} has {verts.size} vertices; plexem needs "
+                            "hexahedra (8 vertices)")
+        out[c - cstart] = verts[PETSC_TO_VTK_HEX] - vstart
+    return out
+
+
+def _owned_numbering(dm, depth_or_height, is_height):
+    """Global numbers of the local points of one stratum, owned ones contiguous per rank.
+
+    Returns (global_number, owned_mask, global_count).  Ghost points get their owner's
+    number, through a one-dof section and its global section.
+    """
+    if is_height:
+        start, end = dm.getHeightStratum(depth_or_height)
+    else:
+        start, end = dm.getDepthStratum(depth_or_height)
+    pstart, pend = dm.getChart()
+    sec = PETSc.Section().create(comm=dm.comm)
+    sec.setChart(pstart, pend)
+    for p in range(start, end):
+        sec.setDof(p, 1)
+    sec.setUp()
+    gsec = sec.createGlobalSection(dm.getPointSF())
+    n = end - start
+    offs = np.fromiter((gsec.getOffset(p) for p in range(start, end)), dtype=np.int64, count=n)
+    owned = offs >= 0
+    # Ghost offsets are encoded as -(offset + 1).
+    numbers = np.where(owned, offs, -(offs + 1))
+    total = dm.comm.tompi4py().allreduce(int(owned.sum()))
+    sec.destroy()
+    gsec.destroy()
+    return numbers, owned, total
+
+
+class Mesh:
+    """A distributed hexahedral DMPlex and its per-rank arrays (see the module docstring).
+
+    Attributes: ``dm``, ``comm`` (mpi4py), ``coordinates`` (nverts x 3), ``cell_vertices``
+    (ncells x 8, VTK order), ``vertex_global`` / ``vertex_owned`` and ``cell_global``
+    (global numbers, owned points numbered contiguously by rank), ``num_global_vertices``,
+    ``num_global_cells``, ``name``.
+    """
+
+    def __init__(self, dm, name="mesh", check=True):
+        if dm.getDimension() != 3:
+            raise MeshError(f"{name}: plexem needs a 3D mesh, got dimension {dm.getDimension()}")
+        self.dm = dm
+        self.name = name
+        self.comm = dm.comm.tompi4py()
+        self.cstart, self.cend = dm.getHeightStratum(0)
+        self.vstart, self.vend = dm.getDepthStratum(0)
+        self.num_cells = self.cend - self.cstart
+        self.num_vertices = self.vend - self.vstart
+        self.cell_vertices = _cell_vertices(dm)
+        csec = dm.getCoordinateSection()
+        carr = dm.getCoordinatesLocal().getArray(readonly=True)
+        offs = np.fromiter((csec.getOffset(v) for v in range(self.vstart, self.vend)),
+                           dtype=np.int64, count=self.num_vertices)
+        self.coordinates = np.ascontiguousarray(
+            carr[offs[:, None] + np.arange(3)[None, :]], dtype=np.float64)
+        self.vertex_global, self.vertex_owned, self.num_global_vertices = _owned_numbering(
+            dm, 0, is_height=False)
+        self.cell_global, _, self.num_global_cells = _owned_numbering(dm, 0, is_height=True)
+        self._faces = {}
+        if check:
+            from plexem.mesh.check import check_jacobians
+
+            check_jacobians(self)
+
+    # -- labels ---------------------------------------------------------------------------
+    def label_names(self):
+        dm = self.dm
+        return [dm.getLabelName(i) for i in range(dm.getNumLabels())]
+
+    def _global_label_size(self, name, value=1):
+        local = self.dm.getStratumSize(name, value) if self.dm.hasLabel(name) else 0
+        return self.comm.allreduce(local)
+
+    def require_label(self, name, what="label"):
+        """Fail (on every rank) unless ``name`` is a label with points of value 1 somewhere."""
+        has = self.comm.allreduce(1 if self.dm.hasLabel(name) else 0)
+        if has == 0 or self._global_label_size(name) == 0:
+            known = [n for n in self.label_names()
+                     if n not in ("depth", "celltype", "marker", "Face Sets", "Cell Sets",
+                                  "Vertex Sets")]
+            raise MeshError(f"{self.name}: {what} '{name}' is not in the mesh "
+                            f"(labels present: {', '.join(known) or 'none'})")
+
+    def boundary_faces(self, name):
+        """Faces of boundary label ``name`` on this rank: (cells, local_faces) int32 arrays.
+
+        ``cells[k]`` is the local cell whose face ``local_faces[k]`` (index into HEX_FACES)
+        is the k-th labelled face.  Fails if the label is absent or marks a non-boundary face.
+        """
+        if name in self._faces:
+            return self._faces[name]
+        self.require_label(name, "boundary label")
+        dm = self.dm
+        fstart, fend = dm.getHeightStratum(1)
+        vstart = self.vstart
+        points = stratum(dm, name)
+        cells, lfaces = [], []
+        bad = 0
+        for f in points:
+            if not fstart <= f < fend:
+                continue
+            support = dm.getSupport(f)
+            if len(support) != 1:
+                bad += 1
+                continue
+            c = support[0] - self.cstart
+            fverts = {v - vstart for v in dm.getTransitiveClosure(f)[0] if
+                      self.vstart <= v < self.vend}
+            cv = self.cell_vertices[c]
+            for k in range(6):
+                if set(cv[HEX_FACES[k]].tolist()) == fverts:
+                    break
+            else:
+                raise MeshError(f"{self.name}: face {f} of label '{name}' is not a face of "
+                                f"its cell {c}")
+            cells.append(c)
+            lfaces.append(k)
+        if self.comm.allreduce(bad):
+            raise MeshError(f"{self.name}: label '{name}' marks faces that are not on the "
+                            "boundary (faces shared by two cells)")
+        out = (np.array(cells, dtype=np.int32), np.array(lfaces, dtype=np.int32))
+        self._faces[name] = out
+        return out
+
+    def label_cells(self, name):
+        """Local cells (int32 indices) carrying cell label ``name``."""
+        self.require_label(name, "cell label")
+        pts = stratum(self.dm, name)
+        return (pts[(pts >= self.cstart) & (pts < self.cend)] - self.cstart).astype(np.int32)
+
+    def bounding_box(self):
+        """Global (lower, upper) corners of the mesh."""
+        from mpi4py import MPI
+
+        lo = self.coordinates.min(axis=0) if self.num_vertices else np.full(3, np.inf)
+        hi = self.coordinates.max(axis=0) if self.num_vertices else np.full(3, -np.inf)
+        glo, ghi = np.empty(3), np.empty(3)
+        self.comm.Allreduce(lo, glo, op=MPI.MIN)
+        self.comm.Allreduce(hi, ghi, op=MPI.MAX)
+        return glo, ghi

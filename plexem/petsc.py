@@ -1,0 +1,66 @@
+"""PETSc initialisation and the few low-level bindings plexem needs.
+
+``init(argv)`` initialises petsc4py with the command line (so every ``-option`` reaches
+the options database) exactly once.  ``mat_set_values_local`` is PETSc's
+MatSetValuesLocal as a numba external function, so compiled assembly loops insert element
+matrices without returning to Python.  The symbol is resolved by name when a compiled
+function is loaded, which keeps numba's on-disk cache valid across processes.
+"""
+
+import sys
+
+import numpy as np
+
+_initialised = False
+
+
+def init(argv=None):
+    """Initialise petsc4py with ``argv`` (default: sys.argv); later calls are no-ops."""
+    global _initialised
+    if not _initialised:
+        import petsc4py
+
+        petsc4py.init(sys.argv if argv is None else argv)
+        _initialised = True
+    from petsc4py import PETSc
+
+    return PETSc
+
+
+def _libpetsc_path():
+    """Path of the libpetsc shared library that petsc4py loaded (read from the process map)."""
+    init()
+    try:
+        with open("/proc/self/maps") as maps:
+            for line in maps:
+                name = line.split()[-1]
+                if "libpetsc" in name and ".so" in name:
+                    return name
+    except OSError:
+        pass
+    import ctypes.util
+
+    path = ctypes.util.find_library("petsc")
+    if path is None:
+        raise RuntimeError("cannot locate the libpetsc shared library petsc4py uses")
+    return path
+
+
+def _bind():
+    PETSc = init()
+    import llvmlite.binding as llb
+    from numba import types
+
+    llb.load_library_permanently(_libpetsc_path())
+    int_t = types.int64 if np.dtype(PETSc.IntType).itemsize == 8 else types.int32
+    if np.dtype(PETSc.ScalarType) != np.float64:
+        raise RuntimeError("plexem needs a real, double-precision PETSc build")
+    setvals = types.ExternalFunction(
+        "MatSetValuesLocal",
+        types.int32(types.voidptr, int_t, types.CPointer(int_t), int_t, types.CPointer(int_t),
+                    types.CPointer(types.float64), types.int32))
+    return setvals, np.dtype(PETSc.IntType)
+
+
+mat_set_values_local, IntType = _bind()
+ADD_VALUES = 1  # InsertMode ADD_VALUES in petscsys.h
