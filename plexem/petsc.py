@@ -63,4 +63,4 @@ def _bind():
 
 
 mat_set_values_local, IntType = _bind()
-ADD_VALUES = 1  # InsertMode ADD_VALUES in petscsys.h
+ADD_VALUES = int(init().InsertMode.ADD_VALUES)

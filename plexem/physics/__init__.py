@@ -1,0 +1,1 @@
+"""Pointwise laws as numba functions of numbers and small arrays (no PETSc, no mesh)."""
