@@ -20,7 +20,8 @@ def init(argv=None):
     if not _initialised:
         import petsc4py
 
-        petsc4py.init(sys.argv if argv is None else argv)
+        if "petsc4py.PETSc" not in sys.modules:
+            petsc4py.init(sys.argv if argv is None else argv)
         _initialised = True
     from petsc4py import PETSc
 
@@ -62,5 +63,14 @@ def _bind():
     return setvals, np.dtype(PETSc.IntType)
 
 
-mat_set_values_local, IntType = _bind()
-ADD_VALUES = int(init().InsertMode.ADD_VALUES)
+_bound = {}
+
+
+def __getattr__(name):
+    """Bind lazily (PEP 562): PETSc must be initialised with the real argv first."""
+    if name in ("mat_set_values_local", "IntType", "ADD_VALUES"):
+        if not _bound:
+            _bound["mat_set_values_local"], _bound["IntType"] = _bind()
+            _bound["ADD_VALUES"] = int(init().InsertMode.ADD_VALUES)
+        return _bound[name]
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

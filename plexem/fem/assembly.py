@@ -12,7 +12,7 @@ import numpy as np
 from plexem.fem import loops
 from plexem.fem.codegen import specialise
 from plexem.fem.geometry import cell_geometry, face_geometry
-from plexem.fem.reference import HEX_FACE_AXIS
+from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
 from plexem.petsc import init
 
 PETSc = init()
@@ -51,9 +51,9 @@ def _as2(arr, n):
 class Geometry:
     """Quadrature geometry of a space's mesh, computed once: J^-1 and w det J per point."""
 
-    def __init__(self, space):
+    def __init__(self, space, quad):
         mesh = space.mesh
-        quad = space.quadrature
+        self.quadrature = quad
         self.invj, detj = cell_geometry(mesh.coordinates, mesh.cell_vertices, quad.dphi)
         self.wdet = detj * quad.weights[None, :]
         self.face_axis = np.ascontiguousarray(HEX_FACE_AXIS, dtype=np.int64)
@@ -64,7 +64,7 @@ class Geometry:
         """(cells, local faces, J^-1, da, normal) at the Gauss points of a boundary label."""
         if label not in self._faces:
             mesh = self.space.mesh
-            quad = self.space.quadrature
+            quad = self.quadrature
             cells, lfaces = mesh.boundary_faces(label)
             invj, da, normal = face_geometry(mesh.coordinates, mesh.cell_vertices, cells,
                                              lfaces, quad.face_dphi, self.face_axis)
@@ -73,15 +73,15 @@ class Geometry:
         return self._faces[label]
 
 
-_geometry_cache = {}
-
-
-def geometry_of(space):
-    """The (cached) Geometry of a space."""
-    key = id(space)
-    if key not in _geometry_cache or _geometry_cache[key].space is not space:
-        _geometry_cache[key] = Geometry(space)
-    return _geometry_cache[key]
+def geometry_of(space, order=None):
+    """The Geometry of a space for a Gauss rule of ``order`` points per direction (default:
+    the space's), computed once per space and order."""
+    cache = space.__dict__.setdefault("_geometries", {})
+    order = order or space.quadrature.order
+    if order not in cache:
+        quad = space.quadrature if order == space.quadrature.order else Quadrature(order)
+        cache[order] = Geometry(space, quad)
+    return cache[order]
 
 
 class Form:
@@ -94,11 +94,12 @@ class Form:
     """
 
     def __init__(self, space, residual=None, jacobian=None, boundary=(), constants=(),
-                 aux=None):
+                 aux=None, quadrature_order=None):
         self.space = space
-        self.geometry = geometry_of(space)
+        self.geometry = geometry_of(space, quadrature_order)
+        self.quadrature = self.geometry.quadrature
         self.constants = np.ascontiguousarray(constants, dtype=np.float64).reshape(-1)
-        nq = space.quadrature.points.shape[0]
+        nq = self.quadrature.points.shape[0]
         self.aux = aux or Aux(space.mesh, nq)
         self.cells = np.arange(space.mesh.num_cells, dtype=np.int64)
         self._res = specialise(loops.TEMPLATE, {"residual_kernel": residual},
@@ -118,14 +119,14 @@ class Form:
 
     def _cell_args(self, uarr):
         s, g = self.space, self.geometry
-        q = s.quadrature
+        q = self.quadrature
         return (self.cells, s.cell_dofs, s.mesh.cell_vertices, s.mesh.coordinates, uarr,
                 s.comp_family, s.comp_offset, s.comp_stride, q.phi, q.dphi, g.invj, g.wdet,
                 self.aux.nodal, self.aux.cell, self.aux.point, self.constants)
 
     def _face_args(self, label, uarr):
         s = self.space
-        q = s.quadrature
+        q = self.quadrature
         cells, lfaces, invj, da, normal = self.geometry.faces(label)
         return (cells, lfaces, s.cell_dofs, s.mesh.cell_vertices, s.mesh.coordinates, uarr,
                 s.comp_family, s.comp_offset, s.comp_stride, q.face_phi, q.face_dphi, invj, da,
@@ -167,10 +168,13 @@ class Form:
         return mat
 
 
-def integrate(space, kernel, u=None, aux=None, constants=(), label=None):
+def integrate(space, kernel, u=None, aux=None, constants=(), label=None,
+              quadrature_order=None):
     """Global integral of a functional kernel over the mesh (or the faces of ``label``).
 
-    ``u`` is a global Vec of ``space`` (None: zeros).  Collective.
+    ``u`` is a global Vec of ``space`` (None: zeros, Dirichlet values inserted).  Error norms
+    should use ``quadrature_order=3``: the 2-point rule samples Q1 gradients at their
+    superconvergent points and would overstate the H1 rate.  Collective.
     """
     uloc = space.create_local_vec()
     if u is not None:
@@ -178,7 +182,7 @@ def integrate(space, kernel, u=None, aux=None, constants=(), label=None):
     else:
         uloc.zeroEntries()
         space.insert_dirichlet(uloc)
-    form = _FunctionalForm(space, aux, constants)
+    form = _FunctionalForm(space, aux, constants, quadrature_order)
     uarr = uloc.getArray(readonly=True)
     if label is None:
         fn = specialise(loops.TEMPLATE, {"functional_kernel": kernel}, ["functional_cells"])[0]
@@ -191,9 +195,12 @@ def integrate(space, kernel, u=None, aux=None, constants=(), label=None):
 
 
 class _FunctionalForm(Form):
-    def __init__(self, space, aux, constants):
+    """The argument plumbing of a Form, without kernels (for ``integrate``)."""
+
+    def __init__(self, space, aux, constants, quadrature_order):
         self.space = space
-        self.geometry = geometry_of(space)
+        self.geometry = geometry_of(space, quadrature_order)
+        self.quadrature = self.geometry.quadrature
         self.constants = np.ascontiguousarray(constants, dtype=np.float64).reshape(-1)
-        self.aux = aux or Aux(space.mesh, space.quadrature.points.shape[0])
+        self.aux = aux or Aux(space.mesh, self.quadrature.points.shape[0])
         self.cells = np.arange(space.mesh.num_cells, dtype=np.int64)

@@ -122,7 +122,8 @@ def _add_jacobian(ke, w, fam, off, stride, phi_q, gphi, g0, g1, g2, g3, tmp):
                 if nz:
                     for a_ in range(8):
                         for e in range(3):
-                            tmp[a_, e] = (gphi[a_, 0] * g3[k, l, 0, e] + gphi[a_, 1] * g3[k, l, 1, e]
+                            tmp[a_, e] = (gphi[a_, 0] * g3[k, l, 0, e]
+                                          + gphi[a_, 1] * g3[k, l, 1, e]
                                           + gphi[a_, 2] * g3[k, l, 2, e])
                     for a_ in range(8):
                         ra = off[k] + a_ * stride[k]
@@ -158,7 +159,8 @@ def _add_jacobian(ke, w, fam, off, stride, phi_q, gphi, g0, g1, g2, g3, tmp):
                     pa = phi_q[a_] if nk == 8 else 1.0
                     for b in range(nl):
                         pb = phi_q[b] if nl == 8 else 1.0
-                        ke[off[k] + a_ * stride[k], off[l] + b * stride[l]] += w * g0[k, l] * pa * pb
+                        ke[off[k] + a_ * stride[k], off[l] + b * stride[l]] += (
+                            w * g0[k, l] * pa * pb)
 
 
 @numba.njit(cache=True)

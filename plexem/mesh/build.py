@@ -26,11 +26,13 @@ def distribute(dm, overlap=0):
     The partitioner type comes from ``-petscpartitioner_type`` (default: parmetis or
     ptscotch, whichever PETSc has).  Labels travel with the points.  Returns ``dm``.
     """
+    from plexem.options import get_string
+
+    # Read (and so mark as used) the partitioner option on one rank too.
+    kind = get_string("petscpartitioner_type", _default_partitioner())
     if dm.comm.getSize() == 1:
         return dm
-    opts = PETSc.Options()
-    if not opts.hasName("petscpartitioner_type"):
-        opts.setValue("petscpartitioner_type", _default_partitioner())
+    PETSc.Options().setValue("petscpartitioner_type", kind)
     part = dm.getPartitioner()
     part.setFromOptions()
     dm.distribute(overlap=overlap)

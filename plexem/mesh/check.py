@@ -3,7 +3,7 @@
 import numpy as np
 
 from plexem.fem.geometry import cell_geometry
-from plexem.fem.reference import Quadrature, XI_NODES
+from plexem.fem.reference import XI_NODES, Quadrature
 from plexem.mesh.core import MeshError
 
 

@@ -159,11 +159,12 @@ class Mesh:
         points = stratum(dm, name)
         cells, lfaces = [], []
         bad = 0
+        boundary = self._boundary_face_mask()
         for f in points:
             if not fstart <= f < fend:
                 continue
             support = dm.getSupport(f)
-            if len(support) != 1:
+            if not boundary[f - fstart]:
                 bad += 1
                 continue
             c = support[0] - self.cstart
@@ -185,11 +186,54 @@ class Mesh:
         self._faces[name] = out
         return out
 
+    def _boundary_face_mask(self):
+        """True for the local faces on the domain boundary (one cell on all ranks together).
+
+        A face on a partition boundary has one local cell on each of two ranks, so the local
+        support size cannot tell; summing support sizes through a face section can.
+        """
+        if getattr(self, "_bmask", None) is not None:
+            return self._bmask
+        dm = self.dm
+        fstart, fend = dm.getHeightStratum(1)
+        sizes = np.array([dm.getSupportSize(f) for f in range(fstart, fend)], dtype=float)
+        if self.comm.size > 1:
+            sec = PETSc.Section().create(comm=dm.comm)
+            sec.setChart(*dm.getChart())
+            for f in range(fstart, fend):
+                sec.setDof(f, 1)
+            sec.setUp()
+            fdm = dm.clone()
+            set_local_section(fdm, sec)
+            loc = fdm.createLocalVec()
+            offs = np.array([sec.getOffset(f) for f in range(fstart, fend)], dtype=np.int64)
+            loc.getArray()[offs] = sizes
+            glob = fdm.createGlobalVec()
+            glob.zeroEntries()
+            fdm.localToGlobal(loc, glob, addv=PETSc.InsertMode.ADD_VALUES)
+            fdm.globalToLocal(glob, loc, addv=PETSc.InsertMode.INSERT_VALUES)
+            sizes = loc.getArray(readonly=True)[offs].copy()
+            for obj in (loc, glob, fdm, sec):
+                obj.destroy()
+        self._bmask = sizes == 1
+        return self._bmask
+
     def label_cells(self, name):
         """Local cells (int32 indices) carrying cell label ``name``."""
         self.require_label(name, "cell label")
         pts = stratum(self.dm, name)
         return (pts[(pts >= self.cstart) & (pts < self.cend)] - self.cstart).astype(np.int32)
+
+    def cell_diameter(self):
+        """Global maximum over cells of the longest vertex-to-vertex distance (the h of a
+        convergence study)."""
+        if self.num_cells:
+            x = self.coordinates[self.cell_vertices]  # ncells x 8 x 3
+            d = np.linalg.norm(x[:, :, None, :] - x[:, None, :, :], axis=-1)
+            local = float(d.max())
+        else:
+            local = 0.0
+        return self.comm.allreduce(local, op=_max())
 
     def bounding_box(self):
         """Global (lower, upper) corners of the mesh."""
@@ -201,3 +245,9 @@ class Mesh:
         self.comm.Allreduce(lo, glo, op=MPI.MIN)
         self.comm.Allreduce(hi, ghi, op=MPI.MAX)
         return glo, ghi
+
+
+def _max():
+    from mpi4py import MPI
+
+    return MPI.MAX

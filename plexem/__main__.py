@@ -1,0 +1,5 @@
+import sys
+
+from plexem.cli import main
+
+sys.exit(main())

@@ -1,0 +1,20 @@
+"""Experiments: read the options, build mesh, fields and solvers, run, write summary.json.
+
+Each module registers ``run(output_dir, comm)`` under a name chosen with -experiment.
+"""
+
+import importlib
+
+EXPERIMENTS = {
+    "poisson_mms": "plexem.experiments.poisson",
+}
+
+
+def get(name):
+    """The run function of experiment ``name``; unknown names list the known ones."""
+    from plexem.options import OptionError
+
+    if name not in EXPERIMENTS:
+        raise OptionError(f"-experiment: unknown experiment '{name}' "
+                          f"(known: {', '.join(sorted(EXPERIMENTS))})")
+    return importlib.import_module(EXPERIMENTS[name]).run

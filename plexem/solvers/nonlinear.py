@@ -1,0 +1,70 @@
+"""A SNES around a Form, configured from the options database under a prefix.
+
+Code defaults are pushed under the prefix before setFromOptions, so an options file or the
+command line always wins.  A diverged solve raises SolverDivergedError with the reason and
+the residual history, instead of returning a wrong answer.
+"""
+
+from plexem.options import set_default
+from plexem.petsc import init
+
+PETSc = init()
+
+
+class SolverDivergedError(RuntimeError):
+    """Newton (or its linear solver) did not converge; the message says how and when."""
+
+
+class NonlinearSolver:
+    """SNES(prefix) solving form.residual(u) = 0 with form's Jacobian.
+
+    ``defaults`` maps option names without the prefix (``ksp_type``) to values.
+    """
+
+    def __init__(self, form, prefix, defaults=None):
+        if not prefix or not prefix.endswith("_"):
+            raise ValueError(f"options prefix must end with '_', got '{prefix}'")
+        self.form = form
+        self.prefix = prefix
+        space = form.space
+        for key, val in (defaults or {}).items():
+            set_default(prefix + key, val)
+        self.snes = PETSc.SNES().create(comm=space.dm.comm)
+        self.snes.setOptionsPrefix(prefix)
+        self.snes.setDM(space.dm)
+        self.residual_vec = space.create_global_vec()
+        self.matrix = space.create_matrix()
+        self.matrix.setOptionsPrefix(prefix)
+        self.snes.setFunction(self._residual, self.residual_vec)
+        self.snes.setJacobian(self._jacobian, self.matrix, self.matrix)
+        self.snes.setConvergenceHistory()
+        self.snes.setFromOptions()
+        self.history = []
+
+    def _residual(self, snes, x, f):
+        self.form.assemble_residual(x, f)
+
+    def _jacobian(self, snes, x, jmat, pmat):
+        self.form.assemble_jacobian(x, pmat)
+        if jmat != pmat:
+            jmat.assemble()
+
+    def solve(self, u, where=""):
+        """Solve in place from the initial guess u; raise SolverDivergedError on failure."""
+        self.snes.solve(None, u)
+        reason = self.snes.getConvergedReason()
+        hist = self.snes.getConvergenceHistory()[0]
+        self.history = list(hist)
+        if reason <= 0:
+            name = _reason_name(reason)
+            raise SolverDivergedError(
+                f"{self.prefix}snes diverged{' ' + where if where else ''}: {name} after "
+                f"{self.snes.getIterationNumber()} Newton iterations; residual norms "
+                + ", ".join(f"{r:.3e}" for r in hist))
+        return self.snes.getIterationNumber()
+
+
+def _reason_name(reason):
+    names = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items()
+             if isinstance(v, int) and not k.startswith("_")}
+    return names.get(reason, str(reason))

@@ -1,0 +1,190 @@
+"""The finite-element core: reference element, dof layout, assembly identities, exactness,
+boundary integrals and the Taylor test.  Serial and on 2 ranks."""
+
+import numba
+import numpy as np
+import pytest
+
+from plexem.fem.assembly import Form, integrate
+from plexem.fem.reference import XI_NODES, Quadrature, gauss_hex, q1_basis
+from plexem.fem.space import DirichletBC, Field, FunctionSpace
+from plexem.fem.standard import (
+    laplace_jacobian,
+    laplace_residual,
+    mass_jacobian,
+    unit,
+    unit_face,
+)
+from plexem.fem.taylor import taylor_test
+from plexem.mesh.build import create_box
+from plexem.mesh.core import BOX_FACE_NAMES
+from plexem.physics import poisson
+
+pytestmark = pytest.mark.parallel
+
+LOWER, UPPER = (0.0, -1.0, 0.5), (2.0, 0.5, 1.25)
+
+
+@pytest.fixture(scope="module")
+def box():
+    return create_box((5, 4, 3), LOWER, UPPER)
+
+
+def test_q1_basis_partition_of_unity_and_nodal():
+    pts, w = gauss_hex(3)
+    phi, dphi = q1_basis(pts)
+    assert np.allclose(phi.sum(axis=1), 1.0)
+    assert np.allclose(dphi.sum(axis=1), 0.0)
+    assert np.isclose(w.sum(), 8.0)
+    phin, _ = q1_basis(XI_NODES)
+    assert np.allclose(phin, np.eye(8))
+
+
+def test_gauss_rules_integrate_polynomials():
+    # The n-point rule is exact to degree 2n-1 in each variable.
+    for n in (2, 3):
+        pts, w = gauss_hex(n)
+        deg = 2 * n - 1
+        exact = (2.0 / (deg + 1)) if deg % 2 == 0 else 0.0
+        assert np.isclose(w @ (pts[:, 0] ** (deg - 1)), 2.0 / deg * 4.0)
+        assert np.isclose(w @ (pts[:, 1] ** deg), exact * 4.0)
+
+
+def test_cell_dofs_layout_mixed_q1_p0(box):
+    space = FunctionSpace(box, [Field("u", "Q1", 3), Field("p", "P0", 1),
+                                Field("stress", "P0", 6)])
+    assert space.dofs_per_cell == 8 * 3 + 1 + 6
+    nloc = space.create_local_vec().getSize()
+    assert space.cell_dofs.min() >= 0 and space.cell_dofs.max() < nloc
+    # Every local dof appears in some cell, each cell's dofs are distinct.
+    assert np.unique(space.cell_dofs).size == nloc
+    assert all(np.unique(row).size == row.size for row in space.cell_dofs)
+    gsize = space.create_global_vec().getSize()
+    assert gsize == 3 * box.num_global_vertices + 7 * box.num_global_cells
+
+
+def _assembled(space, jacobian):
+    form = Form(space, None, jacobian)
+    mat = space.create_matrix()
+    u = space.create_global_vec()
+    u.zeroEntries()
+    return form.assemble_jacobian(u, mat)
+
+
+def test_mass_matrix_sums_to_box_volume(box):
+    space = FunctionSpace(box, [Field("u", "Q1", 1)])
+    mass = _assembled(space, mass_jacobian)
+    ones = space.create_global_vec()
+    ones.set(1.0)
+    y = ones.duplicate()
+    mass.mult(ones, y)
+    volume = np.prod(np.subtract(UPPER, LOWER))
+    assert abs(y.sum() - volume) < 1e-13 * volume
+    assert mass.isSymmetric(1e-14)
+
+
+def test_stiffness_annihilates_constants_and_is_symmetric(box):
+    space = FunctionSpace(box, [Field("u", "Q1", 3)])
+    stiff = _assembled(space, laplace_jacobian)
+    c = space.create_global_vec()
+    c.set(2.5)
+    y = c.duplicate()
+    stiff.mult(c, y)
+    assert y.norm(3) < 1e-12 * stiff.norm(3)
+    assert stiff.isSymmetric(1e-13)
+
+
+@numba.njit(cache=True)
+def _linear_error(u, gu, a, ga, x, k):
+    ex = 1.0 + 2.0 * x[0] - 3.0 * x[1] + 0.5 * x[2]
+    return (u[0] - ex) ** 2 + (gu[0, 0] - 2.0) ** 2 + (gu[0, 1] + 3.0) ** 2 + (gu[0, 2] - 0.5) ** 2
+
+
+def test_linear_field_reproduced_exactly():
+    # A trilinear-distorted mesh: the element must still reproduce linear fields.
+    mesh = create_box((4, 4, 4), (0, 0, 0), (1, 1, 1))
+    x = mesh.coordinates
+    x += 0.05 * np.sin(np.pi * x[:, [1, 2, 0]]) * np.sin(np.pi * x)  # keeps the boundary
+    from plexem.fem.assembly import geometry_of  # noqa: F401  (geometry built after moving)
+
+    bcs = [DirichletBC("u", name, value=lambda p: 1 + 2 * p[:, 0] - 3 * p[:, 1] + 0.5 * p[:, 2])
+           for name in BOX_FACE_NAMES]
+    space = FunctionSpace(mesh, [Field("u", "Q1", 1)], bcs=bcs)
+    form = Form(space, laplace_residual, laplace_jacobian)
+    u = space.create_global_vec()
+    u.zeroEntries()
+    r = u.duplicate()
+    mat = space.create_matrix()
+    form.assemble_jacobian(u, mat)
+    form.assemble_residual(u, r)
+    from petsc4py import PETSc
+
+    ksp = PETSc.KSP().create(comm=mesh.dm.comm)
+    ksp.setOperators(mat)
+    ksp.setType("cg")
+    ksp.getPC().setType("jacobi")
+    ksp.setTolerances(rtol=1e-15, atol=1e-15, max_it=2000)
+    du = u.duplicate()
+    ksp.solve(r, du)
+    u.axpy(-1.0, du)
+    err = integrate(space, _linear_error, u, quadrature_order=3)
+    assert np.sqrt(err) < 1e-11
+
+
+def test_boundary_face_areas(box):
+    space = FunctionSpace(box, [Field("u", "Q1", 1)])
+    ext = np.subtract(UPPER, LOWER)
+    for k, name in enumerate(BOX_FACE_NAMES):
+        axis = k // 2
+        area = np.prod(np.delete(ext, axis))
+        got = integrate(space, unit_face, label=name)
+        assert abs(got - area) < 1e-13 * area, name
+    assert abs(integrate(space, unit) - np.prod(ext)) < 1e-13
+
+
+@numba.njit(cache=True)
+def _normal_flux(u, gu, a, ga, x, n, k):
+    # Integrates (x, y, z) . n: by the divergence theorem the sum over all faces is 3 |V|.
+    return x[0] * n[0] + x[1] * n[1] + x[2] * n[2]
+
+
+def test_outward_normals_divergence_theorem(box):
+    space = FunctionSpace(box, [Field("u", "Q1", 1)])
+    total = sum(integrate(space, _normal_flux, label=name) for name in BOX_FACE_NAMES)
+    assert abs(total - 3 * np.prod(np.subtract(UPPER, LOWER))) < 1e-12
+
+
+@numba.njit(cache=True)
+def _g_nonlinear_wrong(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    # Drops the 2 u grad u term: a deliberately inconsistent Jacobian.
+    poisson.g_nonlinear(u, gu, a, ga, x, k, g0, g1, g2, g3)
+    for d in range(3):
+        g2[0, 0, d] = 0.0
+
+
+def _taylor(jacobian):
+    mesh = create_box((4, 4, 4))
+    space = FunctionSpace(mesh, [Field("u", "Q1", 1)],
+                          bcs=[DirichletBC("u", "xmin", value=0.3)])
+    form = Form(space, poisson.f_nonlinear, jacobian)
+    u = space.interpolate({"u": lambda p: 0.5 + np.sin(3 * p[:, 0]) * p[:, 1]})
+    du = space.interpolate({"u": lambda p: np.cos(2 * p[:, 2]) + p[:, 0]})
+    mat = space.create_matrix()
+    return taylor_test(form.assemble_residual,
+                       lambda x, _: form.assemble_jacobian(x, mat), u, du)
+
+
+def test_taylor_nonlinear_poisson_slope_two():
+    h, err, slopes, first = _taylor(poisson.g_nonlinear)
+    assert np.all(np.abs(slopes - 2.0) < 0.1), slopes
+    assert np.all(err < first)
+
+
+def test_taylor_detects_wrong_jacobian():
+    h, err, slopes, first = _taylor(_g_nonlinear_wrong)
+    assert np.all(np.abs(slopes - 1.0) < 0.1), slopes
+
+
+def test_quadrature_rejects_unknown_order():
+    with pytest.raises(ValueError, match="2 or 3"):
+        Quadrature(4)
