@@ -7,6 +7,7 @@ import importlib
 
 EXPERIMENTS = {
     "poisson_mms": "plexem.experiments.poisson",
+    "single_cell": "plexem.experiments.single_cell",
 }
 
 
