@@ -74,3 +74,37 @@ def __getattr__(name):
             _bound["ADD_VALUES"] = int(init().InsertMode.ADD_VALUES)
         return _bound[name]
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+_registered = set()
+
+
+def register_imex_euler():
+    """Register TSARKIMEX type "ars111": the IMEX Euler scheme of the paper (eq. (3.2)).
+
+    Stage 1 is explicit (Y1 = U_n), stage 2 solves Y2 = U_n + h F_I(Y2) + h G(Y1) and
+    U_{n+1} = Y2: backward Euler for the stiff part, forward Euler for the non-stiff part,
+    one implicit solve per step.  (PETSc's 1BEE is different: a full backward Euler step for
+    the error estimate plus two IMEX half steps, three implicit solves per step.)  Uses the
+    public TSARKIMEXRegister through ctypes: petsc4py does not wrap it.
+    """
+    if "ars111" in _registered:
+        return "ars111"
+    import ctypes
+
+    init()
+    lib = ctypes.CDLL(_libpetsc_path())
+    dbl = ctypes.POINTER(ctypes.c_double)
+    arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (
+        [[0.0, 0.0], [0.0, 1.0]],   # At: implicit tableau
+        [0.0, 1.0],                 # bt
+        [[0.0, 0.0], [1.0, 0.0]],   # A: explicit tableau
+        [1.0, 0.0])]                # b: U_{n+1} = Y2 (stiffly accurate)
+    ptr = [a.ctypes.data_as(dbl) for a in arrays]
+    pint = ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
+    err = lib.TSARKIMEXRegister(b"ars111", pint(1), pint(2), ptr[0], ptr[1], None, ptr[2],
+                                ptr[3], None, None, None, pint(0), None, None)
+    if err:
+        raise RuntimeError(f"TSARKIMEXRegister failed with PETSc error {err}")
+    _registered.add("ars111")
+    return "ars111"

@@ -150,8 +150,12 @@ class Form:
         self.space.local_to_global(self._rloc, r, add=True)
         return r
 
-    def assemble_jacobian(self, u, mat):
-        """mat = dF/du at u (zeroed first, then assembled)."""
+    def assemble_jacobian(self, u, mat, diagonal=None):
+        """mat = dF/du at u (zeroed first, then assembled).
+
+        ``diagonal`` = (local dof indices, values) adds values to those diagonal entries in
+        the same assembly (so entries the kernels never touch still exist in the pattern).
+        """
         uarr = self.local_solution(u)
         mat.zeroEntries()
         handle = mat.handle
@@ -164,6 +168,12 @@ class Form:
         if ierr:
             raise RuntimeError(f"MatSetValuesLocal failed (error {ierr}) assembling "
                                f"{self.space.name}")
+        if diagonal is not None:
+            rows, vals = diagonal
+            if len(rows):
+                r = np.ascontiguousarray(np.asarray(rows).reshape(-1, 1), dtype=PETSc.IntType)
+                mat.setValuesLocalRCV(r, r, np.ascontiguousarray(vals, dtype=float).reshape(-1, 1),
+                                      addv=PETSc.InsertMode.ADD_VALUES)
         mat.assemble()
         return mat
 

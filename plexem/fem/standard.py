@@ -67,3 +67,26 @@ def unit_face(u, gu, a, ga, x, n, k):
 def first_component(u, gu, a, ga, x, k):
     """u_0: integrates to the (M-weighted) total of the first component."""
     return u[0]
+
+
+@numba.njit(cache=True)
+def unit_source_first(u, gu, a, ga, x, k, f0, f1):
+    """f0 = (1, 0, ...): assembles the lumped (row-sum) mass of the first component."""
+    for c in range(f0.shape[0]):
+        f0[c] = 1.0 if c == 0 else 0.0
+        for d in range(3):
+            f1[c, d] = 0.0
+
+
+@numba.njit(cache=True)
+def mass_first_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    """g0 = e0 e0^T: the consistent mass of the first component only."""
+    n = g0.shape[0]
+    for c in range(n):
+        for e in range(n):
+            g0[c, e] = 1.0 if (c == 0 and e == 0) else 0.0
+            for d in range(3):
+                g1[c, e, d] = 0.0
+                g2[c, e, d] = 0.0
+                for f in range(3):
+                    g3[c, e, d, f] = 0.0
