@@ -28,11 +28,12 @@ def main(argv=None):
 
     from plexem import options
     from plexem.experiments import get
+    from plexem.fem.probes import ProbeError
     from plexem.mesh.core import MeshError
     from plexem.solvers.nonlinear import SolverDivergedError
 
     comm = MPI.COMM_WORLD
-    collective = (options.OptionError, MeshError)
+    collective = (options.OptionError, MeshError, ProbeError)
     try:
         name = options.get_string("experiment")
         if not name:

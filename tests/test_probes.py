@@ -9,6 +9,8 @@ Locating 100 random points in a 64^3 box (262144 cells) took about 0.02 s per ra
 serially and on 2 ranks (after numba's compilation is cached).
 """
 
+import re
+
 import numpy as np
 import pytest
 
@@ -65,16 +67,38 @@ def random_points(n, lower, upper, seed):
 
 
 def check_ownership(probes, comm):
-    """Every point has one owner, the same on all ranks, and only that rank holds its cell."""
-    owners = comm.allgather(probes.owner)
-    assert all(np.array_equal(o, probes.owner) for o in owners)
-    assert probes.owner.min() >= 0 and probes.owner.max() < comm.size
+    """Every point has one owner, the same on all ranks, and only that rank holds its cell.
+
+    The checks are combined over the ranks before asserting, so that a failure on one rank
+    fails all of them instead of leaving the others waiting in the next collective call.
+    """
     mine = probes.owner == comm.rank
-    assert np.array_equal(probes.cells >= 0, mine)
-    assert np.isnan(probes.xi[~mine]).all()
-    assert np.all(np.abs(probes.xi[mine]) <= 1 + probes.tol)
-    assert comm.allreduce(int(mine.sum())) == len(probes)
-    assert np.all(probes.multiplicity >= 1)
+    same_owner = all(np.array_equal(o, probes.owner) for o in comm.allgather(probes.owner))
+    owned_total = comm.allreduce(int(mine.sum()))
+    local = {
+        "owner the same on all ranks": same_owner,
+        "owner is a rank": probes.owner.min() >= 0 and probes.owner.max() < comm.size,
+        "cells exactly on the owner": np.array_equal(probes.cells >= 0, mine),
+        "xi NaN off the owner": bool(np.isnan(probes.xi[~mine]).all()),
+        "xi within tolerance": bool(np.all(np.abs(probes.xi[mine]) <= 1 + probes.tol)),
+        "each point owned once": owned_total == len(probes),
+        "every point found": bool(np.all(probes.multiplicity >= 1)),
+    }
+    failed = {k for checks in comm.allgather(local) for k, ok in checks.items() if not ok}
+    assert not failed, f"ownership checks failed on some rank: {sorted(failed)}"
+
+
+def raised_on_every_rank(comm, exc_type, func, *args, **kwargs):
+    """The message of the ``exc_type`` that ``func`` raises, checked to be raised on every
+    rank (collectively: a rank that did not raise fails rather than hangs the others)."""
+    try:
+        func(*args, **kwargs)
+        message = None
+    except exc_type as exc:
+        message = str(exc)
+    messages = comm.allgather(message)
+    assert all(m is not None for m in messages), f"raised only on some ranks: {messages}"
+    return message
 
 
 @pytest.fixture(scope="module")
@@ -149,9 +173,8 @@ def test_ring_linear_field_exact_inside_annulus(ring, comm):
 
 def test_ring_point_in_the_hole_is_outside(ring, comm):
     # Inside the bounding box, but in no cell.
-    with pytest.raises(ProbeError, match=r"probe 1 at \(0, 0.1, 0\) is outside the mesh"):
-        Probes(ring, [[0.3, 0.1, 0.0], [0.0, 0.1, 0.0]])
-    assert comm.allreduce(1) == comm.size
+    msg = raised_on_every_rank(comm, ProbeError, Probes, ring, [[0.3, 0.1, 0], [0, 0.1, 0]])
+    assert "probe 1 at (0, 0.1, 0) is outside the mesh 'ring'" in msg
 
 
 def test_p0_value_of_the_containing_cell(stretched, comm):
@@ -160,14 +183,14 @@ def test_p0_value_of_the_containing_cell(stretched, comm):
     probes = Probes(mesh, pts)
     centroids = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
     got = probes.evaluate_cells(centroids)
+    # A scalar P0 field (1D input): the global cell number identifies the cells.
+    number = probes.evaluate_cells(mesh.cell_global.astype(float))
     # The cell containing a point, from the grid lines: its centroid is the mid-cell point.
     index = np.column_stack([np.clip(np.searchsorted(lines[d], pts[:, d]) - 1, 0,
                                      len(lines[d]) - 2) for d in range(3)])
     expected = np.column_stack([(lines[d][index[:, d]] + lines[d][index[:, d] + 1]) / 2
                                 for d in range(3)])
     assert np.abs(got - expected).max() < 1e-12
-    # A scalar P0 field (1D input): the global cell number identifies the same cells.
-    number = probes.evaluate_cells(mesh.cell_global.astype(float))
     assert number.shape == (400, 1)
     flat = np.ravel_multi_index(index.T, [len(g) - 1 for g in lines])
     same_cell = flat[:, None] == flat[None, :]
@@ -197,43 +220,43 @@ def test_many_points(comm):
 def test_outside_point_raises_on_every_rank(stretched, comm):
     mesh, _ = stretched
     pts = [[1.0, 0.0, 1.0], [0.5, -0.5, 0.75], [5.0, 0.0, 0.0], [1.5, 0.25, 1.0]]
-    with pytest.raises(ProbeError, match=r"probe 2 at \(5, 0, 0\) is outside the mesh 'box' "
-                                         r"\(bounding box \(0, -1, 0.5\) to \(2, 0.5, 1.25\)"):
-        Probes(mesh, pts)
-    with pytest.raises(ProbeError, match=r"probe 0 .*2 of 3 probes are outside \(indices 0, 2"):
-        Probes(mesh, [[-1.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 0.0, 2.0]])
-    # Every rank raised and is still in step.
-    assert comm.allreduce(1) == comm.size
+    msg = raised_on_every_rank(comm, ProbeError, Probes, mesh, pts)
+    assert re.search(r"probe 2 at \(5, 0, 0\) is outside the mesh 'box' "
+                     r"\(bounding box \(0, -1, 0.5\) to \(2, 0.5, 1.25\)", msg), msg
+    msg = raised_on_every_rank(comm, ProbeError, Probes, mesh,
+                               [[-1.0, 0.0, 1.0], [1.0, 0.0, 1.0], [1.0, 0.0, 2.0]])
+    assert re.search(r"probe 0 .*2 of 3 probes are outside \(indices 0, 2\)", msg), msg
 
 
 def test_point_within_tolerance_of_boundary_is_found(comm):
     mesh = create_box((4, 4, 4))
     tol = 1e-10
     # With h = 1/4 a distance d outside the face is 8 d in reference coordinates.
-    near = [[1 + 0.05 * tol, 0.3, 0.6], [1 + 0.05 * tol, 1 + 0.05 * tol, -0.05 * tol]]
-    pts = np.array(near)
+    pts = np.array([[1 + 0.05 * tol, 0.3, 0.6], [1 + 0.05 * tol, 1 + 0.05 * tol, -0.05 * tol]])
     probes = Probes(mesh, pts, tol=tol)
     check_ownership(probes, comm)
-    assert np.abs(probes.evaluate(trilinear(mesh.coordinates))[:, 0]
-                  - trilinear(pts)).max() < 1e-12
+    got = probes.evaluate(trilinear(mesh.coordinates))[:, 0]
     far = [[0.5, 0.5, 0.5], [1 + 0.5 * tol, 0.3, 0.6]]
-    with pytest.raises(ProbeError, match="probe 1 at"):
-        Probes(mesh, far, tol=tol)
+    msg = raised_on_every_rank(comm, ProbeError, Probes, mesh, far, tol=tol)
+    # A looser tolerance takes it in.
     Probes(mesh, far, tol=1e-8)
+    assert np.abs(got - trilinear(pts)).max() < 1e-12
+    assert "probe 1 at" in msg
 
 
 def test_bad_input(stretched, comm):
     mesh, _ = stretched
+    # Shape errors are raised before any communication, on every rank alike.
     with pytest.raises(ValueError, match="npts x 3"):
         Probes(mesh, np.zeros((4, 2)))
-    with pytest.raises(ValueError, match="finite"):
-        Probes(mesh, [[1.0, np.nan, 1.0]])
+    msg = raised_on_every_rank(comm, ValueError, Probes, mesh, [[1.0, np.nan, 1.0]])
+    assert "finite" in msg
     probes = Probes(mesh, [[1.0, 0.0, 1.0]])
     with pytest.raises(ValueError, match="one row per local vertex"):
         probes.evaluate(np.zeros(mesh.coordinates.shape[0] + 1))
     if comm.size > 1:
-        with pytest.raises(ValueError, match="probe 1 differs between ranks"):
-            Probes(mesh, [[1.0, 0.0, 1.0], [1.0, 0.0, 1.0 + 0.01 * comm.rank]])
-        with pytest.raises(ValueError, match="same points on every rank"):
-            Probes(mesh, np.zeros((1 + comm.rank, 3)))
-    assert comm.allreduce(1) == comm.size
+        msg = raised_on_every_rank(comm, ValueError, Probes, mesh,
+                                   [[1.0, 0.0, 1.0], [1.0, 0.0, 1.0 + 0.01 * comm.rank]])
+        assert "probe 1 differs between ranks" in msg
+        msg = raised_on_every_rank(comm, ValueError, Probes, mesh, np.zeros((1 + comm.rank, 3)))
+        assert "same points on every rank" in msg

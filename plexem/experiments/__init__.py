@@ -8,6 +8,8 @@ import importlib
 EXPERIMENTS = {
     "poisson_mms": "plexem.experiments.poisson",
     "single_cell": "plexem.experiments.single_cell",
+    "cv_strip": "plexem.experiments.cv_strip",
+    "monodomain": "plexem.experiments.monodomain",
 }
 
 

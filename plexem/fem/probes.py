@@ -92,11 +92,13 @@ def _invert_trilinear(xc, target, nodes, xi, jac, jinv):
 
 
 @numba.njit(cache=True)
-def _locate(coords, cell_vertices, points, order, bucket_start, lo, size, nb, tol, nodes):
+def _locate(coords, cell_vertices, points, order, bucket_start, lo, hi, size, nb, tol,
+            nodes):
     """For each point, a local cell containing it (-1: none) and its reference coordinates.
 
-    The points are sorted into a uniform grid of nb[0] x nb[1] x nb[2] buckets of ``size``
-    from ``lo``: bucket b holds points ``order[bucket_start[b]:bucket_start[b + 1]]``.
+    The points (all in the box from ``lo`` to ``hi``) are sorted into a uniform grid of
+    nb[0] x nb[1] x nb[2] buckets of ``size`` from ``lo``: bucket b holds points
+    ``order[bucket_start[b]:bucket_start[b + 1]]``.
     A point in several cells goes to the one where it is most interior (smallest
     max |xi|), the first found on ties.
     """
@@ -131,14 +133,17 @@ def _locate(coords, cell_vertices, points, order, bucket_start, lo, size, nb, to
         for d in range(3):
             bmin[d] -= pad
             bmax[d] += pad
-            f0 = (bmin[d] - lo[d]) / size[d]
-            f1 = (bmax[d] - lo[d]) / size[d]
-            if f1 < 0.0 or f0 >= nb[d]:
+            # Cells beyond all points are skipped by comparing coordinates, not bucket
+            # numbers, so that round-off in the bucket arithmetic cannot lose a point.
+            if bmax[d] < lo[d] or bmin[d] > hi[d]:
                 outside = True
                 break
-            # Clamp in floating point first: far-away cells would overflow the integer.
-            i0[d] = int(math.floor(max(f0, 0.0)))
-            i1[d] = min(nb[d] - 1, int(math.floor(min(f1, nb[d] - 0.5))))
+            # Clamped like the points' bucket numbers (in floating point first, so that
+            # huge quotients cannot overflow the integer); monotone, so a point in the box
+            # is in a bucket of the range.
+            top = nb[d] - 1.0
+            i0[d] = int(math.floor(min(max((bmin[d] - lo[d]) / size[d], 0.0), top)))
+            i1[d] = int(math.floor(min(max((bmax[d] - lo[d]) / size[d], 0.0), top)))
         if outside:
             continue
         have_xc = False
@@ -180,13 +185,14 @@ def _locate(coords, cell_vertices, points, order, bucket_start, lo, size, nb, to
 def _bucket_grid(points):
     """A uniform grid over the points' bounding box with about one point per bucket.
 
-    Returns (lo, size, nb, order, bucket_start) as used by ``_locate``.  The bucket edge is
+    Returns (lo, hi, size, nb, order, bucket_start) as used by ``_locate``.  The bucket edge is
     found by bisection so that the count stays near the number of points whatever the
     shape of the point cloud (a line of probes gets a 1D grid, not a cube of empty buckets).
     """
     npts = points.shape[0]
     lo = points.min(axis=0) if npts else np.zeros(3)
-    ext = points.max(axis=0) - lo if npts else np.zeros(3)
+    hi = points.max(axis=0) if npts else np.zeros(3)
+    ext = hi - lo
     emax = float(ext.max())
     # Extents below round-off of the largest one are flat directions: one bucket across.
     flat = ext <= 1e-12 * emax
@@ -211,7 +217,7 @@ def _bucket_grid(points):
     order = np.argsort(bucket, kind="stable").astype(np.int64)
     bucket_start = np.zeros(int(np.prod(nb)) + 1, dtype=np.int64)
     np.cumsum(np.bincount(bucket, minlength=int(np.prod(nb))), out=bucket_start[1:])
-    return lo, size, nb, order, bucket_start
+    return lo, hi, size, nb, order, bucket_start
 
 
 def _fmt(x):
@@ -252,14 +258,14 @@ class Probes:
         self.points = np.ascontiguousarray(points)
         npts = len(points)
 
-        lo, size, nb, order, start = _bucket_grid(self.points)
+        lo, hi, size, nb, order, start = _bucket_grid(self.points)
         cells, xi = _locate(mesh.coordinates, mesh.cell_vertices, self.points, order, start,
-                            lo, size, nb, self.tol, XI_NODES)
+                            lo, hi, size, nb, self.tol, XI_NODES)
 
         # Owner: the lowest rank that found the point (comm.size where none did).
         found = cells >= 0
         owner = np.where(found, comm.rank, comm.size).astype(np.int64)
-        pass
+        comm.Allreduce(MPI.IN_PLACE, owner, op=MPI.MIN)
         multiplicity = found.astype(np.int64)
         comm.Allreduce(MPI.IN_PLACE, multiplicity, op=MPI.SUM)
         self.owner = owner

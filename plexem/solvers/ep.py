@@ -66,8 +66,9 @@ class EPSolver:
     """
 
     def __init__(self, mesh, temperature, pulses=(), karma=None, activation=None,
-                 diffusion=None, fibres=None, deformation=None, prefix="ep_"):
+                 diffusion=None, fibres=None, deformation=None, prefix="ep_", reactions=True):
         self.mesh = mesh
+        self.reactions = bool(reactions)
         self.prefix = prefix
         self.space = FunctionSpace(mesh, [Field(f, "Q1", 1) for f in FIELDS], name="ep")
         self.karma = KARMA.array(karma or KARMA.defaults)
@@ -230,7 +231,10 @@ class EPSolver:
     def _rhs(self, ts, t, u, g):
         state = u.getArray(readonly=True).reshape(-1, 3)
         out = g.getArray().reshape(-1, 3)
-        cell_rhs_nodes(state, self.temperature_owned, self.karma, self.activation, out)
+        if self.reactions:
+            cell_rhs_nodes(state, self.temperature_owned, self.karma, self.activation, out)
+        else:
+            out[...] = 0.0
         for pulse, mask in zip(self.pulses, self.pulse_masks):
             if pulse.active(t):
                 out[mask, 0] += pulse.amplitude
@@ -290,6 +294,14 @@ class EPSolver:
             ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
 
     # -- fields -----------------------------------------------------------------------------
+    def set_state(self, v=None, n=None, xi=None):
+        """Set (v, n, xi) from arrays over the local vertices (ghost values are ignored)."""
+        arr = self.state.getArray().reshape(-1, 3)
+        for k, vals in enumerate((v, n, xi)):
+            if vals is not None:
+                vals = np.broadcast_to(np.asarray(vals, dtype=float), (self.mesh.num_vertices,))
+                arr[:, k] = vals[self.owned_vertices]
+
     def owned_state(self):
         """(n_owned_vertices x 3) view of (v, n, xi) at the owned vertices."""
         return self.state.getArray(readonly=True).reshape(-1, 3)

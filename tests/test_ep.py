@@ -1,0 +1,220 @@
+"""The thermo-electric monodomain solver (issue 3): exact I-Jacobian, conservation,
+temporal order of the ARKIMEX schemes, conduction velocity, rank independence, bad input."""
+
+import numpy as np
+import pytest
+from helpers import petsc_options, run_plexem, summary
+
+from plexem.fem.taylor import taylor_test
+from plexem.mesh.build import create_box
+from plexem.physics.diffusion import DIFFUSION
+from plexem.solvers.ep import EPSolver
+from plexem.solvers.stimulus import Pulse
+
+TIGHT = {"ep_ksp_rtol": "1e-13", "ep_ksp_atol": "1e-30", "ep_snes_linf_atol": "1e-14",
+         "ep_snes_max_it": "30"}
+
+
+def _slab(n=(6, 4, 3), upper=(0.6, 0.4, 0.3)):
+    return create_box(n, (0, 0, 0), upper)
+
+
+def _smooth_state(mesh):
+    x = mesh.coordinates
+    v = 0.6 * np.exp(-((x[:, 0] - 0.2) ** 2 + (x[:, 1] - 0.2) ** 2) / 0.02)
+    return v, 0.1 * v, -0.05 * v
+
+
+def _deformation(mesh, nq=8):
+    """A smooth non-identity F per quadrature point (det F > 0)."""
+    rng = np.random.default_rng(1 + mesh.comm.rank)
+    F = np.eye(3) + 0.15 * rng.standard_normal((mesh.num_cells, nq, 3, 3))
+    return F.reshape(mesh.num_cells, nq, 9)
+
+
+@pytest.mark.parallel
+@pytest.mark.parametrize("mass", ["consistent", "lumped"])
+def test_ijacobian_taylor(mass):
+    mesh = _slab()
+    diffusion = DIFFUSION.values({"d0": 1.5, "d1": 0.4, "d2": 0.3})
+    fibres = np.tile([0.6, 0.8, 0.0], (mesh.num_cells, 1))
+    with petsc_options(ep_mass=mass):
+        ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), diffusion=diffusion,
+                      fibres=fibres, deformation=_deformation(mesh))
+    ep.set_state(*_smooth_state(mesh))
+    u = ep.state
+    z = u.copy()
+    z.scale(0.7)
+    shift = 33.0
+    udot = u.duplicate()
+
+    def residual(x, r):
+        x.copy(udot)
+        udot.axpy(-1.0, z)
+        udot.scale(shift)
+        ep._ifunction(ep.ts, 0.0, x, udot, r)
+
+    def jacobian(x, _):
+        ep._ijacobian(ep.ts, 0.0, x, None, shift, ep.jacobian, ep.jacobian)
+        return ep.jacobian
+
+    du = u.duplicate()
+    du.setRandom()
+    _, err, slopes, _ = taylor_test(residual, jacobian, u, du)
+    assert np.all(np.abs(slopes - 2.0) < 0.1), (slopes, err)
+
+
+@pytest.mark.parallel
+def test_zero_flux_diffusion_conserves_the_integral_of_v():
+    mesh = _slab()
+    with petsc_options(**TIGHT):
+        ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), reactions=False,
+                      diffusion=DIFFUSION.values({"d0": 2.0, "d1": 0.5, "d2": 0.2}))
+    ep.set_state(*_smooth_state(mesh))
+    ones = ep.state.duplicate()
+    ones.set(1.0)
+    mv = ep.state.duplicate()
+
+    def total():
+        ep.mass.mult(ep.state, mv)
+        arr = mv.getArray(readonly=True).reshape(-1, 3)
+        return mesh.comm.allreduce(float(arr[:, 0].sum()))
+
+    before = total()
+    ep.run(3.0, 0.1)
+    after = total()
+    vmax = mesh.comm.allreduce(float(ep.owned_state()[:, 0].max()), op=_max())
+    assert vmax < 0.55  # it did diffuse
+    assert abs(after - before) < 1e-10 * abs(before)
+
+
+def _max():
+    from mpi4py import MPI
+
+    return MPI.MAX
+
+
+def _final_state(kind, dt, mass="consistent", t_end=1.2):
+    mesh = _slab((4, 4, 2), (0.4, 0.4, 0.2))
+    opts = dict(TIGHT, ep_ts_arkimex_type=kind, ep_mass=mass)
+    if mass == "lumped":
+        # The lumped form is not mass-weighted: its residual is O(shift |v|), so an absolute
+        # 1e-14 is below round-off there.
+        opts["ep_snes_linf_atol"] = "1e-11"
+    with petsc_options(**opts):
+        ep = EPSolver(mesh, np.full(mesh.num_vertices, 39.0),
+                      diffusion=DIFFUSION.values({"d0": 8.0, "d1": 2.0, "d2": 1.0}))
+        ep.set_state(*_smooth_state(mesh))
+        ep.run(t_end, dt)
+    return ep.owned_state().copy()
+
+
+@pytest.mark.parametrize("kind,mass,order", [
+    ("ars111", "consistent", 1), ("1bee", "consistent", 1), ("ars122", "consistent", 2),
+    ("l2", "consistent", 2), ("2c", "lumped", 2), ("ars111", "lumped", 1)])
+def test_temporal_order(kind, mass, order):
+    """Self-convergence on a smooth, sub-threshold problem (no Heaviside switching):
+    errors against a 16 times finer step fall like dt^order."""
+    ref = _final_state(kind, 0.3 / 16, mass)
+    errs = [np.abs(_final_state(kind, dt, mass) - ref).max() for dt in (0.3, 0.15, 0.075)]
+    rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(np.abs(rates - order) < 0.25), (errs, rates)
+
+
+def test_identity_mass_schemes_refused_with_consistent_mass():
+    from plexem.options import OptionError
+
+    mesh = _slab((2, 2, 2))
+    with petsc_options(ep_ts_arkimex_type="2c"), pytest.raises(OptionError, match="lumped"):
+        EPSolver(mesh, np.full(mesh.num_vertices, 37.0))
+
+
+def _cv(tmp_path, temperature, h=0.025, dt=0.03, table=True, extra=()):
+    out = tmp_path / f"cv_{temperature}_{h}_{dt}_{table}"
+    args = ["-options_file", "run/cv_strip.opts", "-temperature", str(temperature),
+            "-mesh_size", str(h), "-dt", str(dt), "-cv_length", "4",
+            "-cv_points", "1.663,2.337", "-output_dir", str(out), *extra]
+    if table:
+        args += ["-diffusion_d0", "2.2", "-diffusion_d1", "0", "-diffusion_d2", "0"]
+    r = run_plexem(args)
+    assert r.returncode == 0, r.stderr
+    return summary(out)["conduction_velocity"]
+
+
+def test_conduction_velocity_matches_the_paper_at_37(tmp_path):
+    # Paper, table 4.1: 0.439 m/s at 37 degC, h = 0.025 cm, dt = 0.03 ms (D0 = 2.2, D1 = D2 = 0).
+    cv = _cv(tmp_path, 37)
+    assert abs(cv - 0.439) < 0.05 * 0.439, cv
+
+
+def test_conduction_velocity_grows_with_temperature(tmp_path):
+    cvs = [_cv(tmp_path, t) for t in (33, 37, 41)]
+    assert cvs[0] < cvs[1] < cvs[2], cvs
+
+
+def test_conduction_velocity_converges_under_refinement(tmp_path):
+    cvs = [_cv(tmp_path, 37, h, dt) for h, dt in ((0.05, 0.06), (0.025, 0.03), (0.0125, 0.015))]
+    assert abs(cvs[2] - cvs[1]) < abs(cvs[1] - cvs[0]), cvs
+
+
+def _activation_field(out):
+    from plexem.io.xdmf import read_xdmf
+
+    s = read_xdmf(str(out / "ep.xdmf"))
+    order = np.lexsort(s.geometry.T)
+    return s.geometry[order], s.field("activation_time", -1)[order, 0]
+
+
+def test_activation_times_agree_on_one_and_two_ranks(tmp_path):
+    args = ["-options_file", "run/monodomain.opts", "-mesh_box_faces", "16,4,2",
+            "-mesh_box_upper", "1.6,0.4,0.2", "-t_end", "6", "-output_every", "1000",
+            "-s1_box", "0,0.2,0,0.4,0,0.2", "-probes", "0.8,0.2,0.1",
+            "-diffusion_d0", "2.2", *sum(([f"-{k}", v] for k, v in TIGHT.items()), [])]
+    r1 = run_plexem([*args, "-output_dir", str(tmp_path / "np1")])
+    assert r1.returncode == 0, r1.stderr
+    r2 = run_plexem([*args, "-output_dir", str(tmp_path / "np2")], ranks=2)
+    assert r2.returncode == 0, r2.stderr
+    g1, a1 = _activation_field(tmp_path / "np1")
+    g2, a2 = _activation_field(tmp_path / "np2")
+    assert np.allclose(g1, g2, atol=1e-12)
+    both = np.isfinite(a1)
+    assert both.sum() > 10 and np.array_equal(both, np.isfinite(a2))
+    assert np.abs(a1[both] - a2[both]).max() < 1e-8
+
+
+def _fails(args, *needles):
+    r = run_plexem(["-options_file", "run/cv_strip.opts", "-cv_length", "1",
+                    "-cv_points", "0.4,0.6", *args])
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    for n in needles:
+        assert n in r.stderr, r.stderr
+
+
+def test_negative_dt_is_an_error():
+    _fails(["-dt", "-0.03"], "-dt", "positive")
+
+
+def test_unknown_temperature_field():
+    r = run_plexem(["-options_file", "run/monodomain.opts", "-temperature_field", "hot",
+                    "-t_end", "0.1"])
+    assert r.returncode == 2 and "'hot'" in r.stderr and "sheet_gradient" in r.stderr, r.stderr
+
+
+def test_probe_outside_the_mesh():
+    r = run_plexem(["-options_file", "run/monodomain.opts", "-probes", "10,1,0.1",
+                    "-t_end", "0.1"])
+    assert r.returncode == 2 and "probe 0" in r.stderr and "outside" in r.stderr, r.stderr
+
+
+def test_stimulus_region_without_nodes():
+    _fails(["-s1_box", "0.3,0.31,5,6,5,6"], "s1", "no node")
+
+
+@pytest.mark.parallel
+def test_stimulus_box_selects_nodes():
+    mesh = _slab()
+    p = Pulse("s", 2.0, 0.0, 1.0, "box", box=[0, 0.1, 0, 1, 0, 1])
+    mask = p.mask(mesh)
+    assert np.all(mesh.coordinates[mask, 0] <= 0.1 + 1e-12)
+    assert mesh.comm.allreduce(int(mask.sum())) == 2 * 5 * 4
