@@ -46,6 +46,8 @@ from plexem.solvers.nonlinear import SolverDivergedError, _reason_name
 PETSc = init()
 
 FIELDS = ("v", "n", "xi")
+# PETSc log events (-log_view, scaling/bench_ep.py): where an EP step spends its time.
+EVENTS = {name: PETSc.Log.Event(name) for name in ("EPIFunction", "EPIJacobian", "EPReaction")}
 # Consistent with a non-identity mass in F (measured: orders 1, 2, 2 on a scalar ODE with
 # mass 3; 2c/2d/2e/3/4/a2 lose all accuracy there).
 CONSISTENT_MASS_TYPES = ("ars111", "1bee", "l2", "ars122")
@@ -203,6 +205,7 @@ class EPSolver:
 
     # -- TS callbacks -----------------------------------------------------------------------
     def _ifunction(self, ts, t, u, udot, f):
+        EVENTS["EPIFunction"].begin()
         if self.mass_mode == "consistent":
             self.form.assemble_residual(u, self._k)
             self.mass.multAdd(udot, self._k, f)
@@ -210,8 +213,10 @@ class EPSolver:
             self.form.assemble_residual(u, f)
             f.pointwiseMult(f, self.inv_lumped_mass)
             f.axpy(1.0, udot)
+        EVENTS["EPIFunction"].end()
 
     def _ijacobian(self, ts, t, u, udot, shift, jmat, pmat):
+        EVENTS["EPIJacobian"].begin()
         k = self.form.constants
         k[monodomain.SHIFT] = shift
         if self.mass_mode == "consistent":
@@ -227,8 +232,10 @@ class EPSolver:
             pmat.diagonalScale(L=self.inv_lumped_mass)
         if jmat != pmat:
             jmat.assemble()
+        EVENTS["EPIJacobian"].end()
 
     def _rhs(self, ts, t, u, g):
+        EVENTS["EPReaction"].begin()
         state = u.getArray(readonly=True).reshape(-1, 3)
         out = g.getArray().reshape(-1, 3)
         if self.reactions:
@@ -238,6 +245,7 @@ class EPSolver:
         for pulse, mask in zip(self.pulses, self.pulse_masks):
             if pulse.active(t):
                 out[mask, 0] += pulse.amplitude
+        EVENTS["EPReaction"].end()
 
     def _converged(self, snes, it, norms):
         fnorm = snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)
