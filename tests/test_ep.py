@@ -218,3 +218,29 @@ def test_stimulus_box_selects_nodes():
     mask = p.mask(mesh)
     assert np.all(mesh.coordinates[mask, 0] <= 0.1 + 1e-12)
     assert mesh.comm.allreduce(int(mask.sum())) == 2 * 5 * 4
+
+
+@pytest.mark.parallel
+def test_temperature_fields_from_options_and_file(shared_tmp):
+    from plexem.experiments.ep_setup import temperature_from_options
+    from plexem.io.xdmf import XDMFWriter
+    from plexem.options import OptionError
+
+    mesh = create_box((4, 4, 2), (0, 0, 0), (6.72, 6.72, 0.672))
+    x = mesh.coordinates
+    with petsc_options(temperature_field="sheet_gradient"):
+        t2 = temperature_from_options(mesh)
+    assert np.allclose(t2, 34 + 6 * x[:, 1] / 6.72)
+    path = str(shared_tmp / "temperature.xdmf")
+    with XDMFWriter(path, mesh) as out:
+        out.write(0.0, {"T": ("vertex", 30 + x[:, 0])})
+    with petsc_options(temperature_field="file", temperature_file=path):
+        tf = temperature_from_options(mesh)
+    assert np.allclose(tf, 30 + x[:, 0])
+    other = create_box((3, 3, 2), (0, 0, 0), (6.72, 6.72, 0.672))
+    with petsc_options(temperature_field="file", temperature_file=path), \
+            pytest.raises(OptionError, match="same mesh"):
+        temperature_from_options(other)
+    with petsc_options(temperature_field="file", temperature_file=path,
+                       temperature_file_field="nope"), pytest.raises(OptionError, match="nope"):
+        temperature_from_options(mesh)
