@@ -5,8 +5,14 @@ the options database) exactly once.  ``mat_set_values_local`` is PETSc's
 MatSetValuesLocal as a numba external function, so compiled assembly loops insert element
 matrices without returning to Python.  The symbol is resolved by name when a compiled
 function is loaded, which keeps numba's on-disk cache valid across processes.
+
+``aij_blocks`` and ``CSRArrays`` give zero-copy numpy views of the CSR arrays of the local
+blocks of an assembled seqaij/mpiaij matrix (public C API through ctypes: petsc4py 3.18 wraps
+neither MatSeqAIJGetArray nor MatMPIAIJGetSeqAIJ), so compiled loops can add element matrices
+straight into the values of a matrix whose nonzero pattern is already fixed.
 """
 
+import ctypes
 import sys
 
 import numpy as np
@@ -90,8 +96,6 @@ def register_imex_euler():
     """
     if "ars111" in _registered:
         return "ars111"
-    import ctypes
-
     init()
     lib = ctypes.CDLL(_libpetsc_path())
     dbl = ctypes.POINTER(ctypes.c_double)
@@ -108,3 +112,129 @@ def register_imex_euler():
         raise RuntimeError(f"TSARKIMEXRegister failed with PETSc error {err}")
     _registered.add("ars111")
     return "ars111"
+
+
+# -- direct access to AIJ matrices --------------------------------------------------------
+_aij_lib = {}
+
+
+def _aij():
+    """libpetsc with the prototypes of the AIJ accessors (bound once)."""
+    if not _aij_lib:
+        lib = ctypes.CDLL(_libpetsc_path())
+        pint = ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
+        ptr, pp = ctypes.c_void_p, ctypes.POINTER(ctypes.c_void_p)
+        protos = {
+            "MatGetNonzeroState": [ptr, ctypes.POINTER(ctypes.c_int64)],
+            "MatMPIAIJGetSeqAIJ": [ptr, pp, pp, pp],
+            "MatGetSize": [ptr, ctypes.POINTER(pint), ctypes.POINTER(pint)],
+            # (mat, shift, symmetric, inodecompressed, n, ia, ja, done); PetscBool is an enum
+            "MatGetRowIJ": [ptr, pint, ctypes.c_int, ctypes.c_int, ctypes.POINTER(pint), pp,
+                            pp, ctypes.POINTER(ctypes.c_int)],
+            "MatRestoreRowIJ": [ptr, pint, ctypes.c_int, ctypes.c_int, ctypes.POINTER(pint),
+                                pp, pp, ctypes.POINTER(ctypes.c_int)],
+            "MatSeqAIJGetArray": [ptr, pp],
+            "MatSeqAIJRestoreArray": [ptr, pp],
+        }
+        for name, args in protos.items():
+            fn = getattr(lib, name)
+            fn.argtypes = args
+            fn.restype = ctypes.c_int
+            _aij_lib[name] = fn
+        _aij_lib["int"] = pint
+    return _aij_lib
+
+
+def _check(err, what):
+    if err:
+        raise RuntimeError(f"{what} failed with PETSc error {err}")
+
+
+def _int_view(address, n):
+    """Zero-copy PetscInt array of length n at ``address`` (read-only for the caller)."""
+    pint = _aij()["int"]
+    if n == 0 or not address:
+        return np.zeros(0, dtype=init().IntType)
+    return np.ctypeslib.as_array(ctypes.cast(address, ctypes.POINTER(pint)), shape=(n,))
+
+
+def nonzero_state(mat):
+    """PETSc's nonzero state of ``mat``: it changes whenever the nonzero pattern changes."""
+    state = ctypes.c_int64()
+    _check(_aij()["MatGetNonzeroState"](mat.handle, ctypes.byref(state)), "MatGetNonzeroState")
+    return state.value
+
+
+def aij_blocks(mat):
+    """(diagonal block handle, off-diagonal block handle or None, garray) of an assembled
+    seqaij or mpiaij ``mat``.
+
+    garray (a zero-copy view, valid while the nonzero pattern is unchanged) maps the
+    compressed columns of the off-diagonal block to global columns, sorted; empty for seqaij.
+    """
+    kind = mat.getType()
+    if kind == "seqaij":
+        return mat.handle, None, np.zeros(0, dtype=init().IntType)
+    if kind != "mpiaij":
+        raise TypeError(f"no direct access to matrices of type {kind}")
+    lib = _aij()
+    ad, ao, colmap = ctypes.c_void_p(), ctypes.c_void_p(), ctypes.c_void_p()
+    _check(lib["MatMPIAIJGetSeqAIJ"](mat.handle, ctypes.byref(ad), ctypes.byref(ao),
+                                     ctypes.byref(colmap)), "MatMPIAIJGetSeqAIJ")
+    m, n = lib["int"](), lib["int"]()
+    _check(lib["MatGetSize"](ao, ctypes.byref(m), ctypes.byref(n)), "MatGetSize")
+    return ad.value, ao.value, _int_view(colmap.value, n.value)
+
+
+class CSRArrays:
+    """``with CSRArrays(handle) as (ia, ja, a):`` zero-copy views of a seqaij matrix's row
+    offsets, column indices and values (``handle``: a Mat handle, e.g. from aij_blocks).
+
+    Values may be changed in place; leaving the block restores the array, which increases
+    the matrix's object state, so preconditioners built on it see the change.  The views
+    must not be used after the block.
+    """
+
+    def __init__(self, handle):
+        self.handle = handle
+
+    def __enter__(self):
+        lib = _aij()
+        self._n, self._ia, self._ja = lib["int"](), ctypes.c_void_p(), ctypes.c_void_p()
+        done = ctypes.c_int()
+        # shift 0, not symmetrised, not inode-compressed: PETSc returns its own arrays.
+        _check(lib["MatGetRowIJ"](self.handle, 0, 0, 0, ctypes.byref(self._n),
+                                  ctypes.byref(self._ia), ctypes.byref(self._ja),
+                                  ctypes.byref(done)), "MatGetRowIJ")
+        if not done.value:
+            raise RuntimeError("MatGetRowIJ is not supported for this matrix")
+        self._a = ctypes.c_void_p()
+        try:
+            _check(lib["MatSeqAIJGetArray"](self.handle, ctypes.byref(self._a)),
+                   "MatSeqAIJGetArray")
+        except RuntimeError:
+            self._restore_ij()
+            raise
+        n = self._n.value
+        ia = _int_view(self._ia.value, n + 1) if n else np.zeros(1, dtype=init().IntType)
+        nnz = int(ia[n])
+        ja = _int_view(self._ja.value, nnz)
+        if nnz:
+            a = np.ctypeslib.as_array(ctypes.cast(self._a.value,
+                                                  ctypes.POINTER(ctypes.c_double)),
+                                      shape=(nnz,))
+        else:
+            a = np.zeros(0)
+        return ia, ja, a
+
+    def _restore_ij(self):
+        done = ctypes.c_int()
+        _check(_aij()["MatRestoreRowIJ"](self.handle, 0, 0, 0, ctypes.byref(self._n),
+                                         ctypes.byref(self._ia), ctypes.byref(self._ja),
+                                         ctypes.byref(done)), "MatRestoreRowIJ")
+
+    def __exit__(self, *exc):
+        err = _aij()["MatSeqAIJRestoreArray"](self.handle, ctypes.byref(self._a))
+        self._restore_ij()
+        _check(err, "MatSeqAIJRestoreArray")
+        return False

@@ -3,9 +3,19 @@
 A ``Form`` binds a FunctionSpace, pointwise kernels (signatures in plexem.fem.loops),
 auxiliary fields and constants.  Each call gathers the local (ghosted) solution, runs one
 compiled loop over the cells (and the labelled boundary faces) that evaluates the kernels
-and inserts into the local residual / the matrix (MatSetValuesLocal called from compiled
-code), then does one PETSc assembly.  Python touches each call a few times, never each cell.
+and inserts into the local residual / the matrix, then does one PETSc assembly.  Python
+touches each call a few times, never each cell.
+
+Jacobians go into the matrix in one of two ways.  The first assembly into a matrix (which
+fixes its nonzero pattern), and every assembly into a matrix type other than seqaij/mpiaij,
+calls MatSetValuesLocal from compiled code per element.  Later assemblies into seqaij/mpiaij
+add the element matrices of the rows this rank owns straight into the CSR value arrays of
+the matrix (finding each entry's position in the pattern), which costs a fraction of the
+generic insertion; rows of ghost dofs still go through MatSetValuesLocal.  If an entry is
+not in the pattern, that assembly is redone through MatSetValuesLocal.
 """
+
+import contextlib
 
 import numpy as np
 
@@ -13,7 +23,7 @@ from plexem.fem import loops
 from plexem.fem.codegen import specialise
 from plexem.fem.geometry import cell_geometry, face_geometry
 from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
-from plexem.petsc import init
+from plexem.petsc import CSRArrays, aij_blocks, init, nonzero_state
 
 PETSc = init()
 
@@ -104,14 +114,21 @@ class Form:
         self.cells = np.arange(space.mesh.num_cells, dtype=np.int64)
         self._res = specialise(loops.TEMPLATE, {"residual_kernel": residual},
                                ["residual_cells"])[0] if residual is not None else None
-        self._jac = specialise(loops.TEMPLATE, {"jacobian_kernel": jacobian},
-                               ["jacobian_cells"])[0] if jacobian is not None else None
+        # _jac / _jac_aij: the cell loop through MatSetValuesLocal / with the insertion modes
+        # of plexem.fem.loops; the same for each boundary label in _jac_faces.
+        self._jac, self._jac_aij = specialise(
+            loops.TEMPLATE, {"jacobian_kernel": jacobian},
+            ["jacobian_cells", "jacobian_cells_aij"]) if jacobian is not None else (None, None)
         self.boundary = []
+        self._jac_faces = {}
         for label, fres, fjac in boundary:
             r = specialise(loops.TEMPLATE, {"boundary_residual_kernel": fres},
                            ["residual_faces"])[0] if fres is not None else None
-            j = specialise(loops.TEMPLATE, {"boundary_jacobian_kernel": fjac},
-                           ["jacobian_faces"])[0] if fjac is not None else None
+            j = None
+            if fjac is not None:
+                j, self._jac_faces[label] = specialise(
+                    loops.TEMPLATE, {"boundary_jacobian_kernel": fjac},
+                    ["jacobian_faces", "jacobian_faces_aij"])
             self.boundary.append((label, r, j))
             self.geometry.faces(label)  # fails early on a missing label
         self._uloc = space.create_local_vec()
@@ -157,7 +174,25 @@ class Form:
         the same assembly (so entries the kernels never touch still exist in the pattern).
         """
         uarr = self.local_solution(u)
+        csr = _CSRMaps.of(mat)
         mat.zeroEntries()
+        if csr is None or not self._assemble_csr(uarr, mat, csr, diagonal):
+            if csr is not None:  # an entry outside the pattern: start again, generically
+                mat.zeroEntries()
+            self._assemble_local(uarr, mat, diagonal)
+            csr = None
+        mat.assemble()
+        if csr is None:
+            _CSRMaps.record(mat)
+        return mat
+
+    def _check(self, ierr):
+        if ierr:
+            raise RuntimeError(f"MatSetValuesLocal failed (error {ierr}) assembling "
+                               f"{self.space.name}")
+
+    def _assemble_local(self, uarr, mat, diagonal):
+        """Every element matrix and the diagonal entries through MatSetValuesLocal."""
         handle = mat.handle
         ierr = 0
         if self._jac is not None:
@@ -165,17 +200,146 @@ class Form:
         for label, _, fjac in self.boundary:
             if fjac is not None:
                 ierr |= fjac(*self._face_args(label, uarr), handle)
-        if ierr:
-            raise RuntimeError(f"MatSetValuesLocal failed (error {ierr}) assembling "
-                               f"{self.space.name}")
+        self._check(ierr)
         if diagonal is not None:
-            rows, vals = diagonal
-            if len(rows):
-                r = np.ascontiguousarray(np.asarray(rows).reshape(-1, 1), dtype=PETSc.IntType)
-                mat.setValuesLocalRCV(r, r, np.ascontiguousarray(vals, dtype=float).reshape(-1, 1),
-                                      addv=PETSc.InsertMode.ADD_VALUES)
-        mat.assemble()
-        return mat
+            rows, vals = _diagonal_arrays(diagonal)
+            _add_diagonal_local(mat, rows, vals)
+
+    def _assemble_csr(self, uarr, mat, csr, diagonal):
+        """Owned rows straight into the AIJ values, then ghost rows through
+        MatSetValuesLocal; False (and nothing sent to other ranks) if an entry is missing
+        from the pattern."""
+        maps = (csr.rowl, csr.cold, csr.colo)
+        handle = mat.handle
+        cell_args = self._cell_args(uarr) if self._jac_aij is not None else None
+        face_args = {label: self._face_args(label, uarr) for label in self._jac_faces}
+        ghosts = {}
+        with contextlib.ExitStack() as stack:
+            arrays = stack.enter_context(CSRArrays(csr.ad))
+            arrays += (stack.enter_context(CSRArrays(csr.ao)) if csr.ao is not None
+                       else csr.empty)
+            if cell_args is not None:
+                ghost = np.empty(len(self.cells), dtype=np.int64)
+                n = self._jac_aij(*cell_args, loops.INSERT_CSR, handle, *maps, *arrays, ghost)
+                if n < 0:
+                    return False
+                ghosts[None] = ghost[:n]
+            for label, args in face_args.items():
+                ghost = np.empty(len(args[0]), dtype=np.int64)
+                n = self._jac_faces[label](*args, loops.INSERT_CSR, handle, *maps, *arrays,
+                                           ghost)
+                if n < 0:
+                    return False
+                ghosts[label] = ghost[:n]
+            if diagonal is not None:
+                rows, vals = _diagonal_arrays(diagonal)
+                if loops.add_diagonal_csr(rows, vals, csr.rowl, csr.cold, *arrays[:3]) < 0:
+                    return False
+        # Only now, with every owned entry found, rows owned elsewhere go to PETSc's stash.
+        ierr = 0
+        for label, ghost in ghosts.items():
+            if not len(ghost):
+                continue
+            if label is None:
+                args = (ghost,) + cell_args[1:]
+                ierr |= self._jac_aij(*args, loops.INSERT_GHOST, handle, *maps, *arrays, ghost)
+            else:
+                fcells, lfaces, cd, cv, x, ua, fam, off, st, fphi, fdphi, invj, da, nrm, an, \
+                    ac, k = face_args[label]
+                args = (fcells[ghost], lfaces[ghost], cd, cv, x, ua, fam, off, st, fphi, fdphi,
+                        np.ascontiguousarray(invj[ghost]), np.ascontiguousarray(da[ghost]),
+                        np.ascontiguousarray(nrm[ghost]), an, ac, k)
+                ierr |= self._jac_faces[label](*args, loops.INSERT_GHOST, handle, *maps,
+                                               *arrays, ghost)
+        self._check(ierr)
+        if diagonal is not None:
+            ghost_rows = csr.rowl[rows] == loops.ROW_GHOST
+            if ghost_rows.any():
+                _add_diagonal_local(mat, rows[ghost_rows], vals[ghost_rows])
+        return True
+
+
+def _diagonal_arrays(diagonal):
+    """(local dof indices as PetscInt, float values) of a ``diagonal=`` argument."""
+    rows, vals = diagonal
+    rows = np.ascontiguousarray(np.asarray(rows).reshape(-1), dtype=PETSc.IntType)
+    vals = np.ascontiguousarray(np.asarray(vals, dtype=float).reshape(-1))
+    if rows.shape != vals.shape:
+        raise ValueError(f"diagonal: {rows.size} rows but {vals.size} values")
+    return rows, vals
+
+
+def _add_diagonal_local(mat, rows, vals):
+    if len(rows):
+        r = rows.reshape(-1, 1)
+        mat.setValuesLocalRCV(r, r, vals.reshape(-1, 1), addv=PETSc.InsertMode.ADD_VALUES)
+
+
+class _CSRMaps:
+    """Where each local dof of an AIJ matrix lives in its local CSR blocks.
+
+    Per local dof (index of the matrix's local-to-global map): ``rowl`` its row in the
+    owned rows (loops.ROW_CONSTRAINED for Dirichlet dofs, whose global index is negative,
+    loops.ROW_GHOST for dofs owned elsewhere), ``cold`` its column in the diagonal block Ad
+    (or -1) and otherwise ``colo`` its compressed column in the off-diagonal block Ao
+    (loops.COL_CONSTRAINED, or loops.COL_MISSING if in neither block, so that the loops
+    fail and the assembly falls back to MatSetValuesLocal).  Kept in the matrix's PETSc
+    dictionary, so it lives as long as the matrix and every petsc4py wrapper of it (e.g.
+    the one a TS callback receives) finds it.
+    """
+
+    KEY = "plexem.csr_maps"
+    TYPES = ("seqaij", "mpiaij")
+
+    def __init__(self, mat):
+        self.state = nonzero_state(mat)
+        self.ad, self.ao, garray = aij_blocks(mat)
+        self.garray = np.array(garray)
+        lg = np.asarray(mat.getLGMap()[0].getIndices(), dtype=np.int64)
+        rstart, rend = mat.getOwnershipRange()
+        cstart, cend = mat.getOwnershipRangeColumn()
+        it = PETSc.IntType
+        owned = (lg >= rstart) & (lg < rend)
+        rowl = np.where(owned, lg - rstart, loops.ROW_GHOST)
+        self.rowl = np.ascontiguousarray(np.where(lg < 0, loops.ROW_CONSTRAINED, rowl),
+                                         dtype=it)
+        incol = (lg >= cstart) & (lg < cend)
+        self.cold = np.ascontiguousarray(np.where(incol, lg - cstart, -1), dtype=it)
+        pos = np.searchsorted(self.garray, lg)
+        hit = pos < len(self.garray)
+        hit[hit] = self.garray[pos[hit]] == lg[hit]
+        colo = np.where(hit, pos, loops.COL_MISSING)
+        colo[incol] = -1
+        colo[lg < 0] = loops.COL_CONSTRAINED
+        self.colo = np.ascontiguousarray(colo, dtype=it)
+        self.empty = (np.zeros(0, dtype=it), np.zeros(0, dtype=it), np.zeros(0))
+
+    @classmethod
+    def record(cls, mat):
+        """Store the maps of an assembled seqaij/mpiaij ``mat`` (other types: nothing)."""
+        if mat.getType() in cls.TYPES:
+            mat.getDict()[cls.KEY] = cls(mat)
+
+    @classmethod
+    def of(cls, mat):
+        """The maps of ``mat`` if it can be assembled into directly, else None: its type is
+        seqaij/mpiaij, it was assembled before through MatSetValuesLocal, and (mpiaij) its
+        off-diagonal block is still the one the maps were made for."""
+        if mat.getType() not in cls.TYPES or not mat.assembled:
+            return None
+        maps = mat.getDict().get(cls.KEY)
+        if maps is None:
+            return None
+        if maps.state != nonzero_state(mat):
+            # The pattern changed since (e.g. other entries were added): maps again.
+            maps = cls(mat)
+            mat.getDict()[cls.KEY] = maps
+            return maps
+        ad, ao, garray = aij_blocks(mat)
+        if ad != maps.ad or ao != maps.ao or not np.array_equal(garray, maps.garray):
+            maps = cls(mat)
+            mat.getDict()[cls.KEY] = maps
+        return maps
 
 
 def integrate(space, kernel, u=None, aux=None, constants=(), label=None,

@@ -1,4 +1,5 @@
-"""Source templates of the compiled assembly loops (specialised by plexem.fem.codegen).
+"""Compiled assembly loops: source templates (specialised by plexem.fem.codegen) and the
+kernel-independent helpers they share.
 
 The loops never know which law they integrate: they evaluate the solution and the
 auxiliary fields at each quadrature point, call the pointwise kernel, and scatter.
@@ -17,12 +18,428 @@ auxiliary fields (nodal Q1 aux interpolated, then per-cell aux, then per-point a
 the nodal part has gradients), x the physical point, k the constants array.
 Kernels must overwrite every entry of their outputs (the loops zero nothing); blocks the
 kernel leaves at zero are skipped in the element matrix, which keeps vector problems cheap.
+
+Jacobian loops accumulate an element matrix by component blocks, ``kb[k, l, a, b]`` (test
+component k at node a, trial component l at node b; P0 components use node 0 only), and
+``active[k, l]`` records which blocks the kernel touched in this element.  They add it to
+the matrix in one of three ways (``mode``):
+  INSERT_LOCAL  every row with MatSetValuesLocal (any matrix type; the first assembly,
+                which fixes the nonzero pattern);
+  INSERT_CSR    rows owned by this rank straight into the values of an assembled AIJ
+                matrix (its diagonal block Ad and, in parallel, off-diagonal block Ao),
+                positions found by searching the CSR column indices; cells with rows owned
+                by other ranks are listed for
+  INSERT_GHOST  those rows only, with MatSetValuesLocal (PETSc's stash).
+Per local dof the CSR loops read ``rowl`` (row in the owned block, ROW_CONSTRAINED or
+ROW_GHOST), ``cold`` (column in Ad, or -1) and ``colo`` (if not in Ad: compressed column in
+Ao, COL_CONSTRAINED for a Dirichlet dof, COL_MISSING if in neither block).
 """
 
-TEMPLATE = r'''
+import numba
+import numpy as np
+
+INSERT_LOCAL, INSERT_CSR, INSERT_GHOST = 0, 1, 2
+ROW_CONSTRAINED, ROW_GHOST = -1, -2
+COL_CONSTRAINED, COL_MISSING = -1, -2
+# Returned by the CSR loops when an entry is not in the matrix's nonzero pattern.
+MISSING = -1
+
+
+@numba.njit(cache=True)
+def element_layout(fam, off, stride, ndof):
+    """(component, node, point) of each element dof: node 0..7 for Q1 and 0 for P0; point
+    is the node for Q1 dofs and 8 (the cell) for P0 dofs, i.e. dofs sharing a point are the
+    ones PETSc numbers consecutively."""
+    comp = np.zeros(ndof, dtype=np.int64)
+    node = np.zeros(ndof, dtype=np.int64)
+    point = np.zeros(ndof, dtype=np.int64)
+    for k in range(fam.shape[0]):
+        if fam[k] == 0:
+            for b in range(8):
+                j = off[k] + b * stride[k]
+                comp[j] = k
+                node[j] = b
+                point[j] = b
+        else:
+            comp[off[k]] = k
+            point[off[k]] = 8
+    return comp, node, point
+
+
+@numba.njit(cache=True, inline="always")
+def _point_t(xc, phi_q, dphi_q, invj_q, x, tb):
+    """x = physical point; tb[0] = basis values, tb[1 + d] = physical d/dx_d (4 x 8, so
+    loops over trial nodes run over contiguous memory)."""
+    for i in range(3):
+        s = 0.0
+        for b in range(8):
+            s += phi_q[b] * xc[b, i]
+        x[i] = s
+    for b in range(8):
+        tb[0, b] = phi_q[b]
+        for d in range(3):
+            tb[1 + d, b] = (dphi_q[b, 0] * invj_q[0, d] + dphi_q[b, 1] * invj_q[1, d]
+                            + dphi_q[b, 2] * invj_q[2, d])
+
+
+@numba.njit(cache=True, inline="always")
+def _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
+    """Solution and aux at point q of cell c, from the basis table tb of _point_t."""
+    ncomp = fam.shape[0]
+    for k in range(ncomp):
+        if fam[k] == 0:
+            s = 0.0
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+            for b in range(8):
+                v = ue[off[k] + b * stride[k]]
+                s += tb[0, b] * v
+                g0 += tb[1, b] * v
+                g1 += tb[2, b] * v
+                g2 += tb[3, b] * v
+            u[k] = s
+            gu[k, 0] = g0
+            gu[k, 1] = g1
+            gu[k, 2] = g2
+        else:
+            u[k] = ue[off[k]]
+            gu[k, 0] = 0.0
+            gu[k, 1] = 0.0
+            gu[k, 2] = 0.0
+    nn = aux_n.shape[1]
+    for k in range(nn):
+        s = 0.0
+        g0 = 0.0
+        g1 = 0.0
+        g2 = 0.0
+        for b in range(8):
+            v = aux_n[cv[b], k]
+            s += tb[0, b] * v
+            g0 += tb[1, b] * v
+            g1 += tb[2, b] * v
+            g2 += tb[3, b] * v
+        a[k] = s
+        ga[k, 0] = g0
+        ga[k, 1] = g1
+        ga[k, 2] = g2
+    nc = aux_c.shape[1]
+    for k in range(nc):
+        a[nn + k] = aux_c[c, k]
+        ga[nn + k, 0] = 0.0
+        ga[nn + k, 1] = 0.0
+        ga[nn + k, 2] = 0.0
+    for k in range(aux_q.shape[2]):
+        a[nn + nc + k] = aux_q[c, q, k]
+        ga[nn + nc + k, 0] = 0.0
+        ga[nn + nc + k, 1] = 0.0
+        ga[nn + nc + k, 2] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _add_blocks(kb, active, alias, flags, first_point, w, fam, tb, g0, g1, g2, g3):
+    """kb[k, l] += w * (test basis) G_kl (trial basis) for the blocks with a nonzero G_kl.
+
+    Blocks the kernel leaves at zero cost nothing (a block is zeroed when it first becomes
+    active in the element).  A block whose coefficients G_kl equal, at every point so far,
+    those of an earlier block of the same families (alias[k, l] = that block, flat index;
+    found at the element's first point) is not computed: the blocks of a vector Laplacian
+    or mass matrix are all alike.  It gets its own sums, starting from its source's, from
+    the first point where they differ; _resolve_aliases copies the rest.  flags is scratch.
+    Per test node a the coefficients h0 (of the trial value) and h1..h3 (of the trial
+    gradient) are formed first, so each entry costs at most four multiply-adds.
+    """
+    ncomp = fam.shape[0]
+    # Pass 1: which blocks contribute at this point (bit 0: through the trial value, bit 1:
+    # through its gradient) and which still follow their source.
+    for k in range(ncomp):
+        qk = fam[k] == 0
+        for l in range(ncomp):
+            ql = fam[l] == 0
+            # A P0 test function has no gradient and a P0 trial function none either, so
+            # g2 only matters for Q1 tests, g1 for Q1 trials, g3 for Q1 x Q1.
+            val = g0[k, l] != 0.0
+            if qk and not val:
+                val = g2[k, l, 0] != 0.0 or g2[k, l, 1] != 0.0 or g2[k, l, 2] != 0.0
+            grad = False
+            if ql:
+                grad = g1[k, l, 0] != 0.0 or g1[k, l, 1] != 0.0 or g1[k, l, 2] != 0.0
+                if qk and not grad:
+                    for d in range(3):
+                        for e in range(3):
+                            if g3[k, l, d, e] != 0.0:
+                                grad = True
+            f = (1 if val else 0) + (2 if grad else 0)
+            src = alias[k, l]
+            if src < 0 and first_point and f != 0:
+                # Candidate source: the first earlier block of the same families that
+                # contributes here and is computed itself.
+                for s in range(k * ncomp + l):
+                    ks = s // ncomp
+                    ls = s - ks * ncomp
+                    if (alias[ks, ls] < 0 and flags[ks, ls] != 0 and fam[ks] == fam[k]
+                            and fam[ls] == fam[l]):
+                        src = s
+                        break
+            if src < 0:
+                flags[k, l] = f
+                continue
+            ks = src // ncomp
+            ls = src - ks * ncomp
+            same = g0[k, l] == g0[ks, ls]
+            for d in range(3):
+                same = same and g1[k, l, d] == g1[ks, ls, d] and g2[k, l, d] == g2[ks, ls, d]
+                for e in range(3):
+                    same = same and g3[k, l, d, e] == g3[ks, ls, d, e]
+            if same:
+                alias[k, l] = src
+                flags[k, l] = 0
+                continue
+            flags[k, l] = f
+            if alias[k, l] >= 0:
+                # Diverges from its source here: continue from the source's sums so far.
+                alias[k, l] = -1
+                active[k, l] = True
+                for a_ in range(8 if qk else 1):
+                    for b in range(8):
+                        kb[k, l, a_, b] = kb[ks, ls, a_, b]
+    # Pass 2: the blocks computed themselves.  The loops over trial nodes run to
+    # tb.shape[1] (= 8) rather than a literal 8: LLVM then vectorises them (with a literal it
+    # unrolls them first, and numba leaves the SLP vectoriser off).
+    nb = tb.shape[1]
+    for k in range(ncomp):
+        qk = fam[k] == 0
+        nk = 8 if qk else 1
+        for l in range(ncomp):
+            f = flags[k, l]
+            if f == 0:
+                continue
+            ql = fam[l] == 0
+            val = (f & 1) != 0
+            grad = (f & 2) != 0
+            # kb is indexed in full, not through views of a block or row: numba refcounts
+            # every view it creates, which here would cost more than the arithmetic.
+            if not active[k, l]:
+                active[k, l] = True
+                for a_ in range(nk):
+                    for b in range(8):
+                        kb[k, l, a_, b] = 0.0
+            v0 = w * g0[k, l]
+            for a_ in range(nk):
+                if qk:
+                    p0, p1, p2, p3 = tb[0, a_], tb[1, a_], tb[2, a_], tb[3, a_]
+                else:
+                    p0, p1, p2, p3 = 1.0, 0.0, 0.0, 0.0
+                h0 = 0.0
+                if val:
+                    h0 = p0 * v0
+                    if qk:
+                        h0 += w * (p1 * g2[k, l, 0] + p2 * g2[k, l, 1] + p3 * g2[k, l, 2])
+                if not ql:
+                    kb[k, l, a_, 0] += h0
+                    continue
+                h1 = 0.0
+                h2 = 0.0
+                h3 = 0.0
+                if grad:
+                    h1 = w * (p0 * g1[k, l, 0] + p1 * g3[k, l, 0, 0] + p2 * g3[k, l, 1, 0]
+                              + p3 * g3[k, l, 2, 0])
+                    h2 = w * (p0 * g1[k, l, 1] + p1 * g3[k, l, 0, 1] + p2 * g3[k, l, 1, 1]
+                              + p3 * g3[k, l, 2, 1])
+                    h3 = w * (p0 * g1[k, l, 2] + p1 * g3[k, l, 0, 2] + p2 * g3[k, l, 1, 2]
+                              + p3 * g3[k, l, 2, 2])
+                if val and grad:
+                    for b in range(nb):
+                        kb[k, l, a_, b] += (h0 * tb[0, b] + h1 * tb[1, b] + h2 * tb[2, b]
+                                            + h3 * tb[3, b])
+                elif grad:
+                    for b in range(nb):
+                        kb[k, l, a_, b] += h1 * tb[1, b] + h2 * tb[2, b] + h3 * tb[3, b]
+                else:
+                    for b in range(nb):
+                        kb[k, l, a_, b] += h0 * tb[0, b]
+
+
+@numba.njit(cache=True, inline="always")
+def _resolve_aliases(kb, active, alias, fam):
+    """Give the blocks that followed their source to the end of the element its sums."""
+    ncomp = fam.shape[0]
+    for k in range(ncomp):
+        for l in range(ncomp):
+            src = alias[k, l]
+            if src < 0:
+                continue
+            ks = src // ncomp
+            ls = src - ks * ncomp
+            active[k, l] = True
+            for a_ in range(8 if fam[k] == 0 else 1):
+                for b in range(8):
+                    kb[k, l, a_, b] = kb[ks, ls, a_, b]
+
+
+@numba.njit(cache=True, inline="always")
+def _expand(kb, active, comp, node, ke):
+    """ke = the element matrix of the blocks (zero where no block is active)."""
+    ndof = comp.shape[0]
+    for i in range(ndof):
+        k = comp[i]
+        a_ = node[i]
+        for j in range(ndof):
+            l = comp[j]
+            ke[i, j] = kb[k, l, a_, node[j]] if active[k, l] else 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _search(ja, lo, hi, c):
+    """Position of column c in the sorted ja[lo:hi + 1], or -1.
+
+    Independent searches (not chained through previous results) let the processor overlap
+    them; on structured meshes their branches repeat from element to element.
+    """
+    while lo <= hi:
+        mid = (lo + hi) >> 1
+        v = ja[mid]
+        if v < c:
+            lo = mid + 1
+        elif v > c:
+            hi = mid - 1
+        else:
+            return mid
+    return -1
+
+
+# Pasted into the Jacobian loops of TEMPLATE (at "# <insert csr>") rather than called: numba
+# increfs and decrefs every array argument of a call it cannot prune, and for a call with
+# twenty arrays per element that costs as much as the insertion itself.
+#
+# It adds the active blocks of the element rows owned here to the CSR values a_d / a_o.
+# PETSc numbers the dofs of one point (all fields and components at a vertex, or at the
+# cell) consecutively and gives the rows of one point the same pattern, so an entry's
+# position is searched once per pair of points: rel[block, pa, pb] is where the first
+# column of point pb, first[block, pb], sits in the rows of point pa (rep[pa] is one of
+# them), relative to the row start; an entry at column c is then at rel + c - first,
+# checked against ja, with a plain search where the guess fails (e.g. at constraints).
+# Sets ``ghost_rows`` if the element has rows owned elsewhere and ``missing`` if an entry is
+# not in the pattern.  Block 0 is Ad, block 1 is Ao; point 8 is the cell (P0 dofs).
+_INSERT_CSR = """\
+            ghost_rows = False
+            missing = False
+            for pb in range(9):
+                first[0, pb] = -1
+                first[1, pb] = -1
+                rep[pb] = -1
+            for jj in range(ndof):
+                dof = dofs[jj]
+                pb = point[jj]
+                cd = cold[dof]
+                co = colo[dof]
+                if cd >= 0:
+                    if first[0, pb] < 0 or cd < first[0, pb]:
+                        first[0, pb] = cd
+                elif co >= 0:
+                    if first[1, pb] < 0 or co < first[1, pb]:
+                        first[1, pb] = co
+                r = rowl[dof]
+                if r >= 0:
+                    if rep[pb] < 0:
+                        rep[pb] = r
+                elif r == ROW_GHOST:
+                    ghost_rows = True
+            for pa in range(9):
+                r = rep[pa]
+                if r < 0:
+                    continue
+                for pb in range(9):
+                    if first[0, pb] >= 0:
+                        bd = ia_d[r]
+                        rel[0, pa, pb] = _search(ja_d, bd, ia_d[r + 1] - 1, first[0, pb]) - bd
+                    if have_o and first[1, pb] >= 0:
+                        bo = ia_o[r]
+                        rel[1, pa, pb] = _search(ja_o, bo, ia_o[r + 1] - 1, first[1, pb]) - bo
+            for ii in range(ndof):
+                r = rowl[dofs[ii]]
+                if r < 0:
+                    continue
+                kr = comp[ii]
+                na = node[ii]
+                pa = point[ii]
+                bd = ia_d[r]
+                ed = ia_d[r + 1]
+                bo = 0
+                eo = 0
+                if have_o:
+                    bo = ia_o[r]
+                    eo = ia_o[r + 1]
+                for lc in range(ncomp):
+                    if not active[kr, lc]:
+                        continue
+                    for b in range(8 if fam[lc] == 0 else 1):
+                        jj = off[lc] + b * stride[lc]
+                        dof = dofs[jj]
+                        pb = point[jj]
+                        v = kb[kr, lc, na, b]
+                        cd = cold[dof]
+                        if cd >= 0:
+                            p = bd + rel[0, pa, pb] + cd - first[0, pb]
+                            if p < bd or p >= ed or ja_d[p] != cd:
+                                p = _search(ja_d, bd, ed - 1, cd)
+                            if p >= 0:
+                                a_d[p] += v
+                            else:
+                                missing = True
+                            continue
+                        co = colo[dof]
+                        if co >= 0 and have_o:
+                            p = bo + rel[1, pa, pb] + co - first[1, pb]
+                            if p < bo or p >= eo or ja_o[p] != co:
+                                p = _search(ja_o, bo, eo - 1, co)
+                            if p >= 0:
+                                a_o[p] += v
+                            else:
+                                missing = True
+                        elif co != COL_CONSTRAINED:
+                            missing = True
+"""
+
+
+@numba.njit(cache=True)
+def add_diagonal_csr(rows, vals, rowl, cold, ia, ja, a):
+    """a[row, row] += vals for the local dofs ``rows`` owned here (others are skipped);
+    returns MISSING if a diagonal entry is not in the pattern, else 0."""
+    for t in range(rows.shape[0]):
+        dof = rows[t]
+        r = rowl[dof]
+        if r < 0:
+            continue
+        p = _search(ja, ia[r], ia[r + 1] - 1, cold[dof])
+        if p < 0:
+            return MISSING
+        a[p] += vals[t]
+    return 0
+
+
+@numba.njit(cache=True, inline="always")
+def _jacobian_scratch(ncomp, ndof, naux, mode, idx_dtype):
+    """Work arrays of the Jacobian loops (ke and rows only where MatSetValuesLocal is used)."""
+    nd = 1 if mode == INSERT_CSR else ndof
+    return (np.empty(ndof), np.empty((ncomp, ncomp, 8, 8)),
+            np.zeros((ncomp, ncomp), dtype=np.bool_), np.empty((nd, nd)),
+            np.empty(ndof, dtype=idx_dtype), np.empty((2, 9), dtype=np.int64),
+            np.empty(9, dtype=np.int64), np.zeros((2, 9, 9), dtype=np.int64), np.empty((8, 3)),
+            np.empty((4, 8)), np.empty(3), np.empty(ncomp), np.empty((ncomp, 3)),
+            np.empty(naux), np.empty((naux, 3)), np.zeros((ncomp, ncomp)),
+            np.zeros((ncomp, ncomp, 3)), np.zeros((ncomp, ncomp, 3)),
+            np.zeros((ncomp, ncomp, 3, 3)), np.empty((ncomp, ncomp), dtype=np.int64),
+            np.zeros((ncomp, ncomp), dtype=np.int64))
+
+
+_TEMPLATE = r'''
 import numba
 import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
+from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
+                              _add_blocks, _evaluate_t, _expand, _jacobian_scratch, _point_t,
+                              _resolve_aliases, _search, element_layout)
 
 
 @numba.njit(cache=True, inline="always")
@@ -106,7 +523,11 @@ def _add_residual(re, w, fam, off, stride, phi_q, gphi, f0, f1):
 
 @numba.njit(cache=True, inline="always")
 def _add_jacobian(ke, w, fam, off, stride, phi_q, gphi, g0, g1, g2, g3, tmp):
-    """ke += w * sum over the nonzero blocks of g0..g3 (tmp: 8 x 3 scratch)."""
+    """ke += w * sum over the nonzero blocks of g0..g3 (tmp: 8 x 3 scratch).
+
+    The element-layout form of _add_blocks: the production loops use _add_blocks, this one
+    is kept for code that builds whole element matrices from these helpers (benchmarks).
+    """
     ncomp = fam.shape[0]
     for k in range(ncomp):
         nk = 8 if fam[k] == 0 else 1
@@ -202,47 +623,66 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
 
 
 @numba.njit(cache=True)
-def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-                   invj, wdet, aux_n, aux_c, aux_q, consts, mat):
-    """MatSetValuesLocal(mat, cell dofs, cell dofs, element matrix, ADD_VALUES) per cell."""
+def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi,
+                       dphi, invj, wdet, aux_n, aux_c, aux_q, consts, mode, mat, rowl, cold,
+                       colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost):
+    """Element Jacobians of ``cells`` added to the matrix as ``mode`` says (module doc).
+
+    INSERT_CSR returns the number of cells with rows owned elsewhere, listed in ``ghost``,
+    or MISSING; the other modes return the or-ed MatSetValuesLocal error codes.
+    """
     ncomp = fam.shape[0]
     ndof = cell_dofs.shape[1]
     naux = aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2]
     nq = phi.shape[0]
-    ue = np.empty(ndof)
-    ke = np.empty((ndof, ndof))
-    xc = np.empty((8, 3))
-    gphi = np.empty((8, 3))
-    tmp = np.empty((8, 3))
-    x = np.empty(3)
-    u = np.empty(ncomp)
-    gu = np.empty((ncomp, 3))
-    a = np.empty(naux)
-    ga = np.empty((naux, 3))
-    g0 = np.zeros((ncomp, ncomp))
-    g1 = np.zeros((ncomp, ncomp, 3))
-    g2 = np.zeros((ncomp, ncomp, 3))
-    g3 = np.zeros((ncomp, ncomp, 3, 3))
-    ierr = 0
+    comp, node, point = element_layout(fam, off, stride, ndof)
+    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2, g3, alias,
+     flags) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
+    have_o = ia_o.shape[0] > 0
+    out = 0
     for ci in range(cells.shape[0]):
         c = cells[ci]
         cv = cell_vertices[c]
+        dofs = cell_dofs[c]
         for i in range(ndof):
-            ue[i] = uloc[cell_dofs[c, i]]
-        ke[:, :] = 0.0
+            ue[i] = uloc[dofs[i]]
         for b in range(8):
             for i in range(3):
                 xc[b, i] = coords[cv[b], i]
+        active[:, :] = False
+        alias[:, :] = -1
         for q in range(nq):
-            _point(xc, phi[q], gphi, dphi[q], invj[c, q], x)
-            _evaluate(c, q, ue, fam, off, stride, phi[q], gphi, aux_n, aux_c, aux_q, cv,
-                      u, gu, a, ga)
+            _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
+            _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             jacobian_kernel(u, gu, a, ga, x, consts, g0, g1, g2, g3)
-            _add_jacobian(ke, wdet[c, q], fam, off, stride, phi[q], gphi, g0, g1, g2, g3, tmp)
-        rows = cell_dofs[c]
-        ierr |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, rows.ctypes, ke.ctypes,
-                                     ADD_VALUES)
-    return ierr
+            _add_blocks(kb, active, alias, flags, q == 0, wdet[c, q], fam, tb, g0, g1, g2, g3)
+        _resolve_aliases(kb, active, alias, fam)
+        if mode == INSERT_CSR:
+            # <insert csr>
+            if missing:
+                return MISSING
+            if ghost_rows:
+                ghost[out] = c
+                out += 1
+        else:
+            _expand(kb, active, comp, node, ke)
+            for i in range(ndof):
+                ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
+                rows[i] = dofs[i] if ok else -1
+            out |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
+                                        ADD_VALUES)
+    return out
+
+
+@numba.njit(cache=True)
+def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
+                   invj, wdet, aux_n, aux_c, aux_q, consts, mat):
+    """MatSetValuesLocal(mat, cell dofs, cell dofs, element matrix, ADD_VALUES) per cell."""
+    ei = np.zeros(0, dtype=cell_dofs.dtype)
+    return jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
+                              phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts,
+                              np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
+                              ei, np.zeros(0), np.zeros(0, dtype=np.int64))
 
 
 @numba.njit(cache=True)
@@ -286,49 +726,65 @@ def residual_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, 
 
 
 @numba.njit(cache=True)
-def jacobian_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                   fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, mat):
+def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off,
+                       stride, fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, mode,
+                       mat, rowl, cold, colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost):
+    """Boundary-face Jacobians (of the faces' cells' dofs), added as ``mode`` says; like
+    jacobian_cells_aij, with ``ghost`` listing face indices (into fcells)."""
     ncomp = fam.shape[0]
     ndof = cell_dofs.shape[1]
     naux = aux_n.shape[1] + aux_c.shape[1]
     nq = fphi.shape[1]
     aux_q = np.zeros((1, 1, 0))
-    ue = np.empty(ndof)
-    ke = np.empty((ndof, ndof))
-    xc = np.empty((8, 3))
-    gphi = np.empty((8, 3))
-    tmp = np.empty((8, 3))
-    x = np.empty(3)
-    u = np.empty(ncomp)
-    gu = np.empty((ncomp, 3))
-    a = np.empty(naux)
-    ga = np.empty((naux, 3))
-    g0 = np.zeros((ncomp, ncomp))
-    g1 = np.zeros((ncomp, ncomp, 3))
-    g2 = np.zeros((ncomp, ncomp, 3))
-    g3 = np.zeros((ncomp, ncomp, 3, 3))
-    ierr = 0
+    comp, node, point = element_layout(fam, off, stride, ndof)
+    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2, g3, alias,
+     flags) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
+    have_o = ia_o.shape[0] > 0
+    out = 0
     for k in range(fcells.shape[0]):
         c = fcells[k]
         lf = lfaces[k]
         cv = cell_vertices[c]
+        dofs = cell_dofs[c]
         for i in range(ndof):
-            ue[i] = uloc[cell_dofs[c, i]]
-        ke[:, :] = 0.0
+            ue[i] = uloc[dofs[i]]
         for b in range(8):
             for i in range(3):
                 xc[b, i] = coords[cv[b], i]
+        active[:, :] = False
+        alias[:, :] = -1
         for q in range(nq):
-            _point(xc, fphi[lf, q], gphi, fdphi[lf, q], finvj[k, q], x)
-            _evaluate(c, 0, ue, fam, off, stride, fphi[lf, q], gphi, aux_n, aux_c, aux_q, cv,
-                      u, gu, a, ga)
+            _point_t(xc, fphi[lf, q], fdphi[lf, q], finvj[k, q], x, tb)
+            _evaluate_t(c, 0, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             boundary_jacobian_kernel(u, gu, a, ga, x, fnormal[k, q], consts, g0, g1, g2, g3)
-            _add_jacobian(ke, fda[k, q], fam, off, stride, fphi[lf, q], gphi, g0, g1, g2, g3,
-                          tmp)
-        rows = cell_dofs[c]
-        ierr |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, rows.ctypes, ke.ctypes,
-                                     ADD_VALUES)
-    return ierr
+            _add_blocks(kb, active, alias, flags, q == 0, fda[k, q], fam, tb, g0, g1, g2, g3)
+        _resolve_aliases(kb, active, alias, fam)
+        if mode == INSERT_CSR:
+            # <insert csr>
+            if missing:
+                return MISSING
+            if ghost_rows:
+                ghost[out] = k
+                out += 1
+        else:
+            _expand(kb, active, comp, node, ke)
+            for i in range(ndof):
+                ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
+                rows[i] = dofs[i] if ok else -1
+            out |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
+                                        ADD_VALUES)
+    return out
+
+
+@numba.njit(cache=True)
+def jacobian_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
+                   fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, mat):
+    """MatSetValuesLocal of each boundary face's Jacobian (over its cell's dofs)."""
+    ei = np.zeros(0, dtype=cell_dofs.dtype)
+    return jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off,
+                              stride, fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts,
+                              np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
+                              ei, np.zeros(0), np.zeros(0, dtype=np.int64))
 
 
 @numba.njit(cache=True)
@@ -398,3 +854,5 @@ def functional_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam
                                                             consts)
     return total
 '''
+
+TEMPLATE = _TEMPLATE.replace("            # <insert csr>\n", _INSERT_CSR)

@@ -12,6 +12,7 @@ is negative) and their values live only in local Vecs (``insert_dirichlet``).
 import numpy as np
 
 from plexem.fem.reference import Quadrature
+from plexem.mesh import _bulk
 from plexem.mesh.core import set_local_section, stratum
 from plexem.petsc import init
 
@@ -89,17 +90,15 @@ class FunctionSpace:
                          f"(fields: {', '.join(f.name for f in self.fields)})")
 
     def _bc_vertices(self, bc):
-        """Local vertex points in the closure of the faces of ``bc.label``."""
+        """Local vertex points (sorted) in the closure of the faces of ``bc.label``."""
         mesh = self.mesh
         mesh.require_label(bc.label, "boundary label")
-        verts = set()
-        for p in stratum(mesh.dm, bc.label):
-            cl = mesh.dm.getTransitiveClosure(int(p))[0]
-            verts.update(int(v) for v in cl if mesh.vstart <= v < mesh.vend)
-        return sorted(verts)
+        return _bulk.closure_vertex_set(mesh.dm, stratum(mesh.dm, bc.label))
 
     def _constrained(self):
-        """{point: {field index: sorted component list}} from the Dirichlet conditions."""
+        """{field index: (nverts x ncomp) bool array of the constrained components at each
+        local vertex} from the Dirichlet conditions (fields without conditions absent)."""
+        mesh = self.mesh
         out = {}
         self._bc_vertex_lists = []
         for bc in self.bcs:
@@ -113,9 +112,8 @@ class FunctionSpace:
                                  f"outside 0..{f.ncomp - 1}")
             verts = self._bc_vertices(bc)
             self._bc_vertex_lists.append((fi, comps, verts))
-            for v in verts:
-                d = out.setdefault(v, {})
-                d[fi] = sorted(set(d.get(fi, [])) | set(comps))
+            mask = out.setdefault(fi, np.zeros((mesh.num_vertices, f.ncomp), dtype=bool))
+            mask[np.ix_(verts - mesh.vstart, comps)] = True
         return out
 
     def _build_section(self):
@@ -130,22 +128,34 @@ class FunctionSpace:
         for i, f in enumerate(self.fields):
             start, end = ((mesh.vstart, mesh.vend) if f.family == "Q1"
                           else (mesh.cstart, mesh.cend))
-            for p in range(start, end):
-                sec.addDof(p, f.ncomp)
-                sec.setFieldDof(p, i, f.ncomp)
-        self._bc_points = self._constrained()
-        for p, d in self._bc_points.items():
-            for fi, comps in d.items():
-                sec.addConstraintDof(p, len(comps))
-                sec.setFieldConstraintDof(p, fi, len(comps))
+            _bulk.set_dofs(sec, start, end, f.ncomp, add=True)
+            _bulk.set_dofs(sec, start, end, f.ncomp, field=i)
+        masks = self._constrained()
+        verts = np.arange(mesh.vstart, mesh.vend)
+        # Per constrained vertex: as many constrained dofs as components, in total and per
+        # field (Section.addConstraintDof / setFieldConstraintDof).
+        for fi, mask in masks.items():
+            ndof = mask.sum(axis=1)
+            _bulk.add_constraint_dofs(sec, verts, ndof)
+            _bulk.add_constraint_dofs(sec, verts, ndof, field=fi)
         sec.setUp()
-        for p, d in self._bc_points.items():
-            idx = []
-            for fi, comps in d.items():
-                sec.setFieldConstraintIndices(p, fi, comps)
-                base = sec.getFieldOffset(p, fi) - sec.getOffset(p)
-                idx.extend(base + c for c in comps)
-            sec.setConstraintIndices(p, sorted(idx))
+        # Constraint indices: the field's components, and their sorted positions among the
+        # point's dofs (field offset - point offset + component).
+        rows, dofs = [], []
+        base = _bulk.range_offsets(sec, mesh.vstart, mesh.vend) if masks else None
+        for fi, mask in masks.items():
+            v, c = np.nonzero(mask)  # by vertex, components ascending
+            offsets = np.concatenate([[0], np.cumsum(mask.sum(axis=1))])
+            _bulk.set_constraint_indices(sec, verts, offsets, c, field=fi)
+            foff = _bulk.range_offsets(sec, mesh.vstart, mesh.vend, field=fi)
+            rows.append(v)
+            dofs.append(foff[v] - base[v] + c)
+        if masks:
+            rows, dofs = np.concatenate(rows), np.concatenate(dofs)
+            order = np.lexsort((dofs, rows))
+            counts = np.bincount(rows, minlength=mesh.num_vertices)
+            offsets = np.concatenate([[0], np.cumsum(counts)])
+            _bulk.set_constraint_indices(sec, verts, offsets, dofs[order])
         set_local_section(dm, sec)
         self.section = sec
         self.global_section = dm.getGlobalSection()
@@ -156,16 +166,12 @@ class FunctionSpace:
         cols = []
         for i, f in enumerate(self.fields):
             if f.family == "Q1":
-                voff = np.fromiter((sec.getFieldOffset(v, i) for v in range(mesh.vstart,
-                                                                             mesh.vend)),
-                                   dtype=np.int64, count=mesh.num_vertices)
+                voff = _bulk.range_offsets(sec, mesh.vstart, mesh.vend, field=i).astype(np.int64)
                 node = voff[mesh.cell_vertices]  # ncells x 8
                 cols.append((node[:, :, None] + np.arange(f.ncomp)[None, None, :])
                             .reshape(mesh.num_cells, 8 * f.ncomp))
             else:
-                coff = np.fromiter((sec.getFieldOffset(c, i) for c in range(mesh.cstart,
-                                                                            mesh.cend)),
-                                   dtype=np.int64, count=mesh.num_cells)
+                coff = _bulk.range_offsets(sec, mesh.cstart, mesh.cend, field=i).astype(np.int64)
                 cols.append(coff[:, None] + np.arange(f.ncomp)[None, :])
         self.cell_dofs = np.ascontiguousarray(np.hstack(cols), dtype=PETSc.IntType)
         self.dofs_per_cell = self.cell_dofs.shape[1]
@@ -177,20 +183,20 @@ class FunctionSpace:
         order, so the last one listed wins where they overlap.
         """
         idx, xyz, comp, which = [], [], [], []
-        sec = self.section
+        mesh = self.mesh
         for k, (fi, comps, verts) in enumerate(self._bc_vertex_lists):
-            for p in verts:
-                off = sec.getFieldOffset(p, fi)
-                for c in comps:
-                    idx.append(off + c)
-                    xyz.append(self.mesh.coordinates[p - self.mesh.vstart])
-                    comp.append(c)
-                    which.append(k)
-        self.bc_dofs = np.array(idx, dtype=np.int64)
-        self.bc_coords = np.array(xyz, dtype=float).reshape(-1, 3)
-        self.bc_comp = np.array(comp, dtype=np.int64)
-        self.bc_which = np.array(which, dtype=np.int64)
-        self.bc_values = np.zeros(len(idx))
+            comps = np.asarray(comps, dtype=np.int64)
+            off = _bulk.section_offsets(self.section, verts, field=fi).astype(np.int64)
+            # Vertex by vertex, each vertex's components in the condition's order.
+            idx.append((off[:, None] + comps[None, :]).ravel())
+            xyz.append(np.repeat(mesh.coordinates[verts - mesh.vstart], len(comps), axis=0))
+            comp.append(np.tile(comps, len(verts)))
+            which.append(np.full(len(verts) * len(comps), k, dtype=np.int64))
+        self.bc_dofs = np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64)
+        self.bc_coords = np.concatenate(xyz) if xyz else np.zeros((0, 3))
+        self.bc_comp = np.concatenate(comp) if comp else np.zeros(0, dtype=np.int64)
+        self.bc_which = np.concatenate(which) if which else np.zeros(0, dtype=np.int64)
+        self.bc_values = np.zeros(len(self.bc_dofs))
         self.update_dirichlet()
 
     def update_dirichlet(self):
@@ -272,8 +278,7 @@ class FunctionSpace:
         f = self.fields[i]
         mesh = self.mesh
         start, end = (mesh.vstart, mesh.vend) if f.family == "Q1" else (mesh.cstart, mesh.cend)
-        return np.fromiter((self.section.getFieldOffset(p, i) for p in range(start, end)),
-                           dtype=np.int64, count=end - start)
+        return _bulk.range_offsets(self.section, start, end, field=i).astype(np.int64)
 
     def field_array(self, lvec, name):
         """Values of field ``name`` from a local Vec: (nverts or ncells) x ncomp."""

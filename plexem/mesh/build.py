@@ -7,6 +7,8 @@ there, then distributed by a graph partitioner chosen from PETSc's options
 
 import numpy as np
 
+from plexem.mesh import _bulk
+from plexem.mesh._interpolate import interpolate_hexes
 from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError, stratum
 from plexem.petsc import init
 
@@ -44,12 +46,19 @@ def face_centroids(dm, faces):
     vstart, vend = dm.getDepthStratum(0)
     csec = dm.getCoordinateSection()
     carr = dm.getCoordinatesLocal().getArray(readonly=True)
-    out = np.empty((len(faces), 3))
-    for k, f in enumerate(faces):
-        cl = dm.getTransitiveClosure(f)[0]
-        vs = cl[(cl >= vstart) & (cl < vend)]
-        out[k] = np.mean([carr[csec.getOffset(v):csec.getOffset(v) + 3] for v in vs], axis=0)
-    return out
+    verts, counts = _bulk.closure_in_range(dm, faces, vstart, vend, 4)
+    if (counts != 4).any():  # not all quadrilaterals (never in a hexahedral mesh)
+        out = np.empty((len(faces), 3))
+        for k, f in enumerate(faces):
+            cl = dm.getTransitiveClosure(f)[0]
+            vs = cl[(cl >= vstart) & (cl < vend)]
+            out[k] = np.mean([carr[csec.getOffset(v):csec.getOffset(v) + 3] for v in vs],
+                             axis=0)
+        return out
+    offs = _bulk.section_offsets(csec, verts.ravel()).astype(np.int64)
+    x = carr[offs[:, None] + np.arange(3)[None, :]].reshape(len(faces), 4, 3)
+    # Summed in closure order, as np.mean over the list of the vertex coordinates did.
+    return x.mean(axis=1)
 
 
 def boundary_faces(dm):
@@ -65,9 +74,12 @@ def label_points(dm, name, points):
     """Give ``points`` label ``name`` with value 1 (creating the label on every rank)."""
     if not dm.hasLabel(name):
         dm.createLabel(name)
-    label = dm.getLabel(name)
-    for p in points:
-        label.setValue(int(p), 1)
+    points = np.asarray(points, dtype=PETSc.IntType).ravel()
+    if points.size:  # (an empty IS would still create the label's stratum 1)
+        # One DMLabelInsertIS: DMLabelSetValue(p, 1) for every point, in C.
+        iset = PETSc.IS().createGeneral(points, comm=PETSc.COMM_SELF)
+        dm.getLabel(name).insertIS(iset, 1)
+        iset.destroy()
 
 
 def create_box(faces, lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0), comm=None,
@@ -124,10 +136,26 @@ def _serial_box(faces, lower, upper, comm):
 
 
 def dm_from_cells(vtk_cells, coords, comm):
-    """An interpolated DMPlex of hexahedra from VTK-ordered cells (rank 0 holds them all)."""
+    """An interpolated DMPlex of hexahedra from VTK-ordered cells (rank 0 holds them all).
+
+    The same DMPlex as ``DMPlex().createFromCellList(3, cells, coords, interpolate=True)``
+    (same points, cones, orientations, labels and coordinates), many times faster: the
+    faces and edges come from plexem.mesh._interpolate instead of DMPlexInterpolate.  Input
+    the fast path cannot take (vertex indices out of range, faces no orientation matches)
+    goes to createFromCellList itself on every rank, which raises PETSc's own error.
+    """
+    from mpi4py import MPI
+
     from plexem.fem.reference import PETSC_TO_VTK_HEX
 
     cells = np.ascontiguousarray(np.asarray(vtk_cells)[:, PETSC_TO_VTK_HEX], dtype=PETSc.IntType)
     coords = np.ascontiguousarray(coords, dtype=np.float64)
-    dm = PETSc.DMPlex().createFromCellList(3, cells, coords, interpolate=True, comm=comm)
-    return dm
+    dag = None
+    if cells.ndim == 2 and coords.ndim == 2 and coords.shape[1] == 3:
+        dag = interpolate_hexes(cells, coords.shape[0])
+    fast = dag is not None and dag.status == 0
+    if not comm.tompi4py().allreduce(fast, op=MPI.LAND):
+        return PETSc.DMPlex().createFromCellList(3, cells, coords, interpolate=True, comm=comm)
+    dm = PETSc.DMPlex().create(comm=comm)
+    dm.setDimension(3)
+    return _bulk.build_hex_plex(dm, dag, coords)

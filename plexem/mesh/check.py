@@ -1,10 +1,31 @@
 """Mesh checks: every cell must have a positive Jacobian at every quadrature point."""
 
+import numba
 import numpy as np
 
-from plexem.fem.geometry import cell_geometry
+from plexem.fem.geometry import det3, jacobian
 from plexem.fem.reference import XI_NODES, Quadrature
 from plexem.mesh.core import MeshError
+
+
+@numba.njit(cache=True)
+def _jacobian_determinants(coords, cell_vertices, dphi):
+    """det J (ncells x npts) at the reference points of ``dphi``: the ``detj`` of
+    plexem.fem.geometry.cell_geometry, computed the same way, without the inverse
+    Jacobians (which would take 1.2 GB for a 100^3 box here)."""
+    nc = cell_vertices.shape[0]
+    nq = dphi.shape[0]
+    detj = np.empty((nc, nq))
+    xc = np.empty((8, 3))
+    jac = np.empty((3, 3))
+    for c in range(nc):
+        for a in range(8):
+            for i in range(3):
+                xc[a, i] = coords[cell_vertices[c, a], i]
+        for q in range(nq):
+            jacobian(xc, dphi[q], jac)
+            detj[c, q] = det3(jac)
+    return detj
 
 
 def check_jacobians(mesh, order=2):
@@ -17,7 +38,7 @@ def check_jacobians(mesh, order=2):
     from plexem.fem.reference import q1_basis
 
     _, dphi = q1_basis(pts)
-    _, detj = cell_geometry(mesh.coordinates, mesh.cell_vertices, dphi)
+    detj = _jacobian_determinants(mesh.coordinates, mesh.cell_vertices, dphi)
     bad = np.flatnonzero((detj <= 0).any(axis=1)) if mesh.num_cells else np.zeros(0, int)
     nbad = mesh.comm.allreduce(len(bad))
     if nbad:

@@ -13,7 +13,8 @@ Conventions (every other module relies on them):
 
 import numpy as np
 
-from plexem.fem.reference import HEX_FACES, PETSC_TO_VTK_HEX  # noqa: F401
+from plexem.fem.reference import HEX_FACES, PETSC_TO_VTK_HEX
+from plexem.mesh import _bulk
 from plexem.petsc import init
 
 PETSc = init()
@@ -48,18 +49,19 @@ def stratum(dm, name, value=1):
 
 
 def _cell_vertices(dm):
+    """Local vertices (ncells x 8, VTK order) of every cell, from its closure."""
     cstart, cend = dm.getHeightStratum(0)
     vstart, vend = dm.getDepthStratum(0)
-    ncells = cend - cstart
-    out = np.empty((ncells, 8), dtype=np.int32)
-    for c in range(cstart, cend):
-        closure = dm.getTransitiveClosure(c)[0]
-        verts = closure[(closure >= vstart) & (closure < vend)]
-        if verts.size != 8:
-            raise MeshError(f"cell {c - cstart} has {verts.size} vertices; plexem needs "
+    # Interpolated hexahedra (every plexem mesh): straight from the cones.  Otherwise
+    # PETSc's closures, which also find the cells that are not hexahedra.
+    verts = _bulk.hex_closure_vertices(dm)
+    if verts is None:
+        verts, counts = _bulk.closure_in_range(dm, np.arange(cstart, cend), vstart, vend, 8)
+        bad = np.flatnonzero(counts != 8)
+        if bad.size:
+            raise MeshError(f"cell {bad[0]} has {counts[bad[0]]} vertices; plexem needs "
                             "hexahedra (8 vertices)")
-        out[c - cstart] = verts[PETSC_TO_VTK_HEX] - vstart
-    return out
+    return (verts[:, PETSC_TO_VTK_HEX] - vstart).astype(np.int32)
 
 
 def _owned_numbering(dm, depth_or_height, is_height):
@@ -75,12 +77,10 @@ def _owned_numbering(dm, depth_or_height, is_height):
     pstart, pend = dm.getChart()
     sec = PETSc.Section().create(comm=dm.comm)
     sec.setChart(pstart, pend)
-    for p in range(start, end):
-        sec.setDof(p, 1)
+    _bulk.set_dofs(sec, start, end, 1)
     sec.setUp()
     gsec = sec.createGlobalSection(dm.getPointSF())
-    n = end - start
-    offs = np.fromiter((gsec.getOffset(p) for p in range(start, end)), dtype=np.int64, count=n)
+    offs = _bulk.range_offsets(gsec, start, end).astype(np.int64)
     owned = offs >= 0
     # Ghost offsets are encoded as -(offset + 1).
     numbers = np.where(owned, offs, -(offs + 1))
@@ -112,8 +112,7 @@ class Mesh:
         self.cell_vertices = _cell_vertices(dm)
         csec = dm.getCoordinateSection()
         carr = dm.getCoordinatesLocal().getArray(readonly=True)
-        offs = np.fromiter((csec.getOffset(v) for v in range(self.vstart, self.vend)),
-                           dtype=np.int64, count=self.num_vertices)
+        offs = _bulk.range_offsets(csec, self.vstart, self.vend).astype(np.int64)
         self.coordinates = np.ascontiguousarray(
             carr[offs[:, None] + np.arange(3)[None, :]], dtype=np.float64)
         self.vertex_global, self.vertex_owned, self.num_global_vertices = _owned_numbering(
@@ -155,36 +154,36 @@ class Mesh:
         self.require_label(name, "boundary label")
         dm = self.dm
         fstart, fend = dm.getHeightStratum(1)
-        vstart = self.vstart
         points = stratum(dm, name)
-        cells, lfaces = [], []
-        bad = 0
-        boundary = self._boundary_face_mask()
-        for f in points:
-            if not fstart <= f < fend:
-                continue
-            support = dm.getSupport(f)
-            if not boundary[f - fstart]:
-                bad += 1
-                continue
-            c = support[0] - self.cstart
-            fverts = {v - vstart for v in dm.getTransitiveClosure(f)[0] if
-                      self.vstart <= v < self.vend}
-            cv = self.cell_vertices[c]
-            for k in range(6):
-                if set(cv[HEX_FACES[k]].tolist()) == fverts:
-                    break
-            else:
-                raise MeshError(f"{self.name}: face {f} of label '{name}' is not a face of "
-                                f"its cell {c}")
-            cells.append(c)
-            lfaces.append(k)
+        faces = points[(points >= fstart) & (points < fend)]
+        boundary = self._boundary_face_mask()[faces - fstart]
+        bad = int((~boundary).sum())
+        faces = faces[boundary]
+        # The one local cell of each boundary face (support size 1 on this rank too).
+        cells = self._face_cells(faces)
+        fverts, _ = _bulk.closure_in_range(dm, faces, self.vstart, self.vend, 4)
+        fverts = np.sort(fverts - self.vstart, axis=1)
+        # Local face k of cell c has the same vertex set: compare sorted vertex lists.
+        cand = np.sort(self.cell_vertices[cells][:, HEX_FACES], axis=2)  # nfaces x 6 x 4
+        match = (cand == fverts[:, None, :]).all(axis=2)
+        found = match.any(axis=1)
+        if not found.all():
+            k = np.flatnonzero(~found)[0]
+            raise MeshError(f"{self.name}: face {faces[k]} of label '{name}' is not a face of "
+                            f"its cell {cells[k]}")
+        lfaces = match.argmax(axis=1)
         if self.comm.allreduce(bad):
             raise MeshError(f"{self.name}: label '{name}' marks faces that are not on the "
                             "boundary (faces shared by two cells)")
-        out = (np.array(cells, dtype=np.int32), np.array(lfaces, dtype=np.int32))
+        out = (cells.astype(np.int32), lfaces.astype(np.int32))
         self._faces[name] = out
         return out
+
+    def _face_cells(self, faces):
+        """First support cell (local index) of each of ``faces``."""
+        cells, _ = _bulk.closure_in_range(self.dm, faces, self.cstart, self.cend, 2,
+                                          star=True)
+        return cells[:, 0] - self.cstart
 
     def _boundary_face_mask(self):
         """True for the local faces on the domain boundary (one cell on all ranks together).
@@ -196,17 +195,16 @@ class Mesh:
             return self._bmask
         dm = self.dm
         fstart, fend = dm.getHeightStratum(1)
-        sizes = np.array([dm.getSupportSize(f) for f in range(fstart, fend)], dtype=float)
+        sizes = _bulk.support_sizes(dm, fstart, fend).astype(float)
         if self.comm.size > 1:
             sec = PETSc.Section().create(comm=dm.comm)
             sec.setChart(*dm.getChart())
-            for f in range(fstart, fend):
-                sec.setDof(f, 1)
+            _bulk.set_dofs(sec, fstart, fend, 1)
             sec.setUp()
             fdm = dm.clone()
             set_local_section(fdm, sec)
             loc = fdm.createLocalVec()
-            offs = np.array([sec.getOffset(f) for f in range(fstart, fend)], dtype=np.int64)
+            offs = _bulk.range_offsets(sec, fstart, fend).astype(np.int64)
             loc.getArray()[offs] = sizes
             glob = fdm.createGlobalVec()
             glob.zeroEntries()

@@ -1,0 +1,393 @@
+"""Jacobian insertion (plexem.fem.assembly): after the first assembly, seqaij/mpiaij matrices
+are filled by adding element matrices straight into their CSR values.  That path must give
+the matrices MatSetValuesLocal gives, entry by entry, for any mix of Q1/P0 fields, Dirichlet
+constraints, boundary-face Jacobians and ``diagonal=`` entries; repeated assemblies must be
+identical and bump the matrix state (so preconditioners are rebuilt); other matrix types and
+entries outside the pattern fall back to MatSetValuesLocal.  Serial and on 2 ranks."""
+
+import numba
+import numpy as np
+import pytest
+from mpi4py import MPI
+from petsc4py import PETSc
+
+from plexem.fem import assembly
+from plexem.fem.assembly import Form
+from plexem.fem.space import DirichletBC, Field, FunctionSpace
+from plexem.fem.standard import laplace_jacobian
+from plexem.mesh.build import create_box
+
+pytestmark = pytest.mark.parallel
+
+RTOL = 1e-14
+
+
+# -- kernels ----------------------------------------------------------------------------------
+@numba.njit(cache=True)
+def _coupled_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    """Every block nonzero, different per block, depending on x and u (nonlinear), scaled by
+    k[0]; blocks (c, c) of the Q1 components alike where x[0] < k[1], so that identical
+    blocks are found at an element's first point and part ways inside it."""
+    n = g0.shape[0]
+    for c in range(n):
+        for e in range(n):
+            s = k[0] * (1.0 + 0.1 * c + 0.03 * e + 0.2 * x[0] * x[1] + 0.05 * u[e] * u[c])
+            g0[c, e] = s
+            for d in range(3):
+                g1[c, e, d] = 0.1 * s * (d + 1) - 0.02 * x[d]
+                g2[c, e, d] = 0.07 * s * (2 - d) + 0.01 * gu[e, d]
+                for f in range(3):
+                    g3[c, e, d, f] = 0.01 * s * (d + 2 * f) + (1.0 if d == f else 0.0)
+    for c in range(n):
+        bump = 0.5 * c if x[0] >= k[1] else 0.0
+        for d in range(3):
+            for f in range(3):
+                g3[c, c, d, f] = k[0] * ((1.0 + bump) if d == f else 0.1 * x[2])
+
+
+@numba.njit(cache=True)
+def _robin_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
+    """A boundary Jacobian: (1 + x_1) u v + 0.5 (n . grad u_0) v_0."""
+    nc = g0.shape[0]
+    for c in range(nc):
+        for e in range(nc):
+            g0[c, e] = (1.0 + x[1]) if c == e else 0.0
+            for d in range(3):
+                g1[c, e, d] = 0.5 * n[d] if (c == 0 and e == 0) else 0.0
+                g2[c, e, d] = 0.0
+                for f in range(3):
+                    g3[c, e, d, f] = 0.0
+
+
+@numba.njit(cache=True)
+def _ep_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    """The structure of the monodomain Jacobian on (v, n, xi): shift * mass and an
+    anisotropic, v-dependent diffusion on v only (n and xi get ``diagonal=`` entries)."""
+    nc = g0.shape[0]
+    for c in range(nc):
+        for e in range(nc):
+            g0[c, e] = 0.0
+            for d in range(3):
+                g1[c, e, d] = 0.0
+                g2[c, e, d] = 0.0
+                for f in range(3):
+                    g3[c, e, d, f] = 0.0
+    g0[0, 0] = k[0]
+    for d in range(3):
+        g2[0, 0, d] = 0.1 * gu[0, d] * (1.0 + x[d])
+        for f in range(3):
+            g3[0, 0, d, f] = (1.0 + u[0] * u[0]) * ((2.0 if d == 0 else 1.0) if d == f else 0.2)
+
+
+@numba.njit(cache=True)
+def _linear_coefficients(c, e, x):
+    """Coefficient of the linear test operator coupling components c and e at x."""
+    return 1.0 + 0.25 * c - 0.1 * e + 0.3 * x[0] - 0.2 * x[2] * x[1]
+
+
+@numba.njit(cache=True)
+def _linear_residual(u, gu, a, ga, x, k, f0, f1):
+    """F(u) = sum over e of A_ce u_e, B, C, D terms: linear in u with the Jacobian below."""
+    n = f0.shape[0]
+    for c in range(n):
+        s0 = 0.0
+        for e in range(n):
+            s = _linear_coefficients(c, e, x)
+            s0 += s * u[e]
+            for d in range(3):
+                s0 += 0.1 * s * gu[e, d]
+        f0[c] = s0
+        for d in range(3):
+            s1 = 0.0
+            for e in range(n):
+                s = _linear_coefficients(c, e, x)
+                s1 += 0.2 * s * u[e]
+                for f in range(3):
+                    s1 += _linear_g3(c, e, d, f, x) * gu[e, f]
+            f1[c, d] = s1
+
+
+@numba.njit(cache=True)
+def _linear_g3(c, e, d, f, x):
+    """Diagonal blocks alike for x[0] < 0.5 and different beyond (within some cells)."""
+    if c == e:
+        bump = 0.5 * c if x[0] >= 0.5 else 0.0
+        return (1.0 + bump) if d == f else 0.0
+    return 0.01 * (c + e + d + f) * _linear_coefficients(c, e, x)
+
+
+@numba.njit(cache=True)
+def _linear_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    n = g0.shape[0]
+    for c in range(n):
+        for e in range(n):
+            s = _linear_coefficients(c, e, x)
+            g0[c, e] = s
+            for d in range(3):
+                g1[c, e, d] = 0.1 * s
+                g2[c, e, d] = 0.2 * s
+                for f in range(3):
+                    g3[c, e, d, f] = _linear_g3(c, e, d, f, x)
+
+
+# -- set-up -----------------------------------------------------------------------------------
+@pytest.fixture(scope="module")
+def mesh():
+    return create_box((5, 4, 3))
+
+
+def _vertex_dofs(space, comps):
+    """Local dof indices of components ``comps`` (of the point's dofs) at every local vertex."""
+    mesh = space.mesh
+    base = np.array([space.section.getOffset(p) for p in range(mesh.vstart, mesh.vend)])
+    return np.concatenate([base + c for c in comps])
+
+
+def _case(name, mesh):
+    """(space, form, constants, diagonal) of a test case."""
+    if name == "scalar":
+        space = FunctionSpace(mesh, [Field("u", "Q1", 1)])
+        return space, Form(space, None, laplace_jacobian), None
+    if name == "vector_dirichlet":
+        space = FunctionSpace(mesh, [Field("u", "Q1", 3)],
+                              bcs=[DirichletBC("u", "xmin", components=[0, 2]),
+                                   DirichletBC("u", "zmax", components=[1])])
+        return space, Form(space, None, _coupled_jacobian, constants=[1.0, 0.5]), None
+    if name == "q1_vector_p0":
+        space = FunctionSpace(mesh, [Field("u", "Q1", 3), Field("p", "P0", 1)],
+                              bcs=[DirichletBC("u", "ymin")])
+        form = Form(space, None, _coupled_jacobian, constants=[1.0, 0.5],
+                    boundary=[("xmax", None, _robin_jacobian), ("zmin", None, _robin_jacobian)])
+        return space, form, None
+    if name == "ep_diagonal":
+        space = FunctionSpace(mesh, [Field(f, "Q1", 1) for f in ("v", "n", "xi")], name="ep")
+        form = Form(space, None, _ep_jacobian, constants=[3.0])
+        rows = _vertex_dofs(space, (1, 2))
+        return space, form, (rows, np.linspace(1.0, 2.0, len(rows)))
+    raise ValueError(name)
+
+
+def _state(space, seed=0):
+    u = space.create_global_vec()
+    lo, hi = u.getOwnershipRange()
+    rng = np.random.default_rng(seed)
+    u.setArray(rng.uniform(-1.0, 1.0, u.getSize())[lo:hi])
+    return u
+
+
+@pytest.fixture
+def paths(monkeypatch):
+    """Counts of assemblies through MatSetValuesLocal ('local') and the CSR path ('csr'),
+    and how many CSR attempts found every entry ('csr_ok')."""
+    count = {"local": 0, "csr": 0, "csr_ok": 0}
+    local, csr = Form._assemble_local, Form._assemble_csr
+
+    def counted_local(self, *args):
+        count["local"] += 1
+        return local(self, *args)
+
+    def counted_csr(self, *args):
+        count["csr"] += 1
+        ok = csr(self, *args)
+        count["csr_ok"] += bool(ok)
+        return ok
+
+    monkeypatch.setattr(Form, "_assemble_local", counted_local)
+    monkeypatch.setattr(Form, "_assemble_csr", counted_csr)
+    return count
+
+
+def _csr(mat):
+    ai, aj, av = mat.getValuesCSR()
+    return ai.copy(), aj.copy(), av.copy()
+
+
+def _everywhere(ok):
+    """ok on every rank: asserting collectively keeps the ranks in step when one fails."""
+    return MPI.COMM_WORLD.allreduce(bool(ok), op=MPI.LAND)
+
+
+def _assert_same(mat, ref, rtol=RTOL):
+    """Same local rows, columns and, to rtol of the largest entry, values."""
+    ai, aj, av = _csr(mat)
+    ri, rj, rv = _csr(ref)
+    assert _everywhere(np.array_equal(ai, ri) and np.array_equal(aj, rj))
+    scale = MPI.COMM_WORLD.allreduce(float(np.abs(rv).max(initial=0.0)), op=MPI.MAX)
+    err = MPI.COMM_WORLD.allreduce(float(np.abs(av - rv).max(initial=0.0)), op=MPI.MAX)
+    assert err <= rtol * scale, (err, scale)
+
+
+def _assert_same_operator(mat, ref, rtol=1e-13):
+    """mat x = ref x for random x (for matrices whose patterns may differ)."""
+    x = ref.createVecRight()
+    y, z = ref.createVecLeft(), ref.createVecLeft()
+    for seed in range(3):
+        x.setArray(np.random.default_rng(seed).uniform(-1, 1, x.getLocalSize()))
+        mat.mult(x, y)
+        ref.mult(x, z)
+        z.axpy(-1.0, y)
+        assert z.norm() <= rtol * y.norm()
+
+
+# -- tests ------------------------------------------------------------------------------------
+@pytest.mark.parametrize("name", ["scalar", "vector_dirichlet", "q1_vector_p0", "ep_diagonal"])
+def test_csr_path_matches_matsetvalueslocal(mesh, name, paths):
+    space, form, diagonal = _case(name, mesh)
+    u = _state(space)
+    mat = space.create_matrix()
+    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    # The first assembly fixes the pattern, through MatSetValuesLocal.
+    assert _everywhere(paths == {"local": 1, "csr": 0, "csr_ok": 0}), paths
+    reference = mat.copy()
+    assert reference.norm() > 0
+    states = [mat.stateGet()]
+    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    assert _everywhere(paths == {"local": 1, "csr": 1, "csr_ok": 1}), paths
+    states.append(mat.stateGet())
+    _assert_same(mat, reference)
+    first = _csr(mat)
+    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    assert _everywhere(paths == {"local": 1, "csr": 2, "csr_ok": 2}), paths
+    states.append(mat.stateGet())
+    again = _csr(mat)
+    assert _everywhere(all(np.array_equal(a, b) for a, b in zip(first, again)))  # bitwise
+    assert _everywhere(states[0] < states[1] < states[2]), states
+
+
+def test_csr_path_with_another_state_and_wrapper(mesh, paths):
+    """A different u gives the MatSetValuesLocal matrix at that u, also through another
+    petsc4py wrapper of the same matrix (as TS callbacks receive)."""
+    space, form, _ = _case("q1_vector_p0", mesh)
+    mat = space.create_matrix()
+    form.assemble_jacobian(_state(space, 1), mat)
+    u = _state(space, 2)
+    reference = space.create_matrix()
+    form.assemble_jacobian(u, reference)  # first assembly of that matrix: MatSetValuesLocal
+    ksp = PETSc.KSP().create(comm=mat.getComm())
+    ksp.setOperators(mat)
+    wrapper = ksp.getOperators()[0]
+    form.assemble_jacobian(u, wrapper)
+    assert _everywhere(paths["csr_ok"] == 1), paths
+    _assert_same(mat, reference)
+    ksp.destroy()
+
+
+def test_preconditioner_rebuilt_after_csr_assembly(mesh, paths):
+    """An exact preconditioner (redundant LU) set up for one matrix is refactored after the
+    values change through the CSR path: preonly then solves the new system exactly."""
+    space, form, _ = _case("q1_vector_p0", mesh)
+    u = _state(space)
+    mat = space.create_matrix()
+    form.assemble_jacobian(u, mat)
+    ksp = PETSc.KSP().create(comm=mat.getComm())
+    ksp.setOperators(mat)
+    ksp.setType("preonly")
+    ksp.getPC().setType("redundant")
+    b = mat.createVecLeft()
+    b.set(1.0)
+    x = mat.createVecRight()
+    ksp.solve(b, x)
+    form.constants[0] = 3.0  # new values, same pattern
+    form.assemble_jacobian(u, mat)
+    assert _everywhere(paths["csr_ok"] == 1), paths
+    ksp.solve(b, x)
+    r = b.duplicate()
+    mat.mult(x, r)
+    r.axpy(-1.0, b)
+    assert r.norm() < 1e-8 * b.norm()
+    ksp.destroy()
+
+
+def test_other_matrix_types_use_matsetvalueslocal(mesh, paths):
+    space, form, _ = _case("vector_dirichlet", mesh)
+    u = _state(space)
+    aij = space.create_matrix()
+    form.assemble_jacobian(u, aij)
+    space.dm.setMatType("baij")
+    try:
+        baij = space.create_matrix()
+    finally:
+        space.dm.setMatType("aij")
+    assert _everywhere("baij" in baij.getType())
+    form.assemble_jacobian(u, baij)
+    form.assemble_jacobian(u, baij)
+    assert _everywhere(paths == {"local": 3, "csr": 0, "csr_ok": 0}), paths
+    _assert_same_operator(baij, aij)
+
+
+def test_entry_outside_pattern_falls_back(mesh, paths):
+    """A matrix whose pattern holds only what a boundary-face Jacobian touches: the CSR
+    attempt of a cell Jacobian misses entries and the assembly is redone, correctly, through
+    MatSetValuesLocal (which may add entries to this matrix)."""
+    space = FunctionSpace(mesh, [Field("u", "Q1", 2)])
+    faces = Form(space, None, None, boundary=[("xmax", None, _robin_jacobian)])
+    cells = Form(space, None, _coupled_jacobian, constants=[1.0, 0.5])
+    reference = space.create_matrix()
+    u = _state(space)
+    cells.assemble_jacobian(u, reference)
+    # A bare AIJ matrix with room for every entry, not the DM's (which is pre-filled).
+    lgmap = reference.getLGMap()[0]
+    mat = PETSc.Mat().createAIJ(reference.getSizes(), bsize=reference.getBlockSize(),
+                                nnz=(100, 100), comm=reference.getComm())
+    mat.setLGMap(lgmap, lgmap)
+    mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+    mat.setUp()
+    faces.assemble_jacobian(u, mat)
+    before = mat.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"]
+    cells.assemble_jacobian(u, mat)
+    assert _everywhere(paths == {"local": 3, "csr": 1, "csr_ok": 0}), paths
+    assert mat.getInfo(PETSc.Mat.InfoType.GLOBAL_SUM)["nz_used"] > before
+    _assert_same_operator(mat, reference)
+    cells.assemble_jacobian(u, mat)  # pattern complete now: the CSR path finds everything
+    assert _everywhere(paths == {"local": 3, "csr": 2, "csr_ok": 1}), paths
+    _assert_same_operator(mat, reference)
+
+
+@pytest.mark.parametrize("fields", [[("u", "Q1", 3)], [("u", "Q1", 2), ("p", "P0", 2)]])
+def test_jacobian_of_linear_residual(mesh, fields, paths):
+    """For a linear F, F(du) - F(0) = J du: checks the blocked element matrices (including
+    blocks found alike at an element's first point that differ later) against the residual
+    loop, which computes element vectors independently."""
+    space = FunctionSpace(mesh, [Field(*f) for f in fields], bcs=[DirichletBC("u", "xmin",
+                                                                              value=0.7)])
+    form = Form(space, _linear_residual, _linear_jacobian)
+    mat = space.create_matrix()
+    zero = space.create_global_vec()
+    zero.zeroEntries()
+    du = _state(space, 3)
+    f0, f1, jdu = zero.duplicate(), zero.duplicate(), zero.duplicate()
+    form.assemble_residual(zero, f0)
+    form.assemble_residual(du, f1)
+    f1.axpy(-1.0, f0)
+    for _ in range(2):  # MatSetValuesLocal, then the CSR path
+        form.assemble_jacobian(zero, mat)
+        mat.mult(du, jdu)
+        jdu.axpy(-1.0, f1)
+        assert jdu.norm() <= 1e-12 * f1.norm()
+    assert _everywhere(paths["csr_ok"] == 1), paths
+
+
+def test_csr_maps_of_constrained_and_ghost_dofs(mesh):
+    """The per-dof maps: Dirichlet dofs are neither rows nor columns, owned dofs are rows and
+    diagonal-block columns, ghost dofs ghost rows and off-diagonal-block columns."""
+    space, form, _ = _case("vector_dirichlet", mesh)
+    mat = space.create_matrix()
+    form.assemble_jacobian(_state(space), mat)
+    maps = assembly._CSRMaps.of(mat)
+    assert maps is not None
+    lg = mat.getLGMap()[0].getIndices()
+    constrained = lg < 0
+    assert constrained.sum() == len(np.unique(space.bc_dofs))
+    assert np.all(maps.rowl[constrained] < 0) and np.all(maps.cold[constrained] < 0)
+    assert np.all(maps.colo[constrained] == -1)
+    free = ~constrained
+    rstart, rend = mat.getOwnershipRange()
+    owned = (lg >= rstart) & (lg < rend)
+    assert np.array_equal(maps.rowl[owned], lg[owned] - rstart)
+    assert np.array_equal(maps.cold[owned], lg[owned] - rstart)
+    ghost = free & ~owned
+    assert np.all(maps.rowl[ghost] == -2) and np.all(maps.cold[ghost] == -1)
+    # A ghost column is in the off-diagonal block unless no owned row couples to it.
+    assert np.all((maps.colo[ghost] >= 0) | (maps.colo[ghost] == -2))
+    if mat.getComm().getSize() == 1:
+        assert not ghost.any()
