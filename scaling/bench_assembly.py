@@ -4,11 +4,11 @@
 
 For (a) the scalar Q1 Laplacian and (b) the 3-component Q1 vector Laplacian on the unit cube
 this measures re-assembly into an existing, already assembled matrix through
-``Form.assemble_jacobian`` (MatZeroEntries, the compiled loop calling the numba-bound
-MatSetValuesLocal once per cell, MatAssemblyBegin/End), one MatMult with that matrix, peak
-resident memory and setup cost, and writes ``DIR/bench.json`` (rank 0).  Times are the median
-over repeats of the slowest rank's time; ``*_cpu_s`` is the same with process CPU time, which
-is what to read when other jobs share the cores (the load average is recorded).
+``Form.assemble_jacobian`` (MatZeroEntries, the compiled loop inserting each element matrix,
+MatAssemblyBegin/End), one MatMult with that matrix, peak resident memory and setup cost,
+and writes ``DIR/bench.json`` (rank 0).  Times are the median over repeats of the slowest
+rank's time; ``*_cpu_s`` is the same with process CPU time, which is what to read when other
+jobs share the cores (``others_cpu_share`` and the load average are recorded).
 
 ``insertion`` compares insertion strategies, all producing the same matrix (``max_rel_diff``
 of A x against the production matrix).  plexem's own loops are used where they exist; the
@@ -687,6 +687,7 @@ class Case:
 
 # -- driver ----------------------------------------------------------------------------------
 def read_options():
+    """The benchmark's options (module docstring), checked."""
     cases = options.get_string("bench_cases", "scalar,vector").split(",")
     bad = [c for c in cases if c not in CASES]
     if bad:
@@ -706,6 +707,7 @@ def read_options():
 
 
 def _fmt(value, spec, width):
+    """``value`` formatted with ``spec``, right-aligned in ``width`` (blank if None)."""
     return format("" if value is None else format(value, spec), f">{width}")
 
 
@@ -747,8 +749,15 @@ def print_table(result):
 
 
 def main():
+    """Run the cases, write DIR/bench.json and print the tables (rank 0); returns the exit
+    status (2 for a bad option)."""
     comm = MPI.COMM_WORLD
-    opts = read_options()
+    try:
+        opts = read_options()
+    except options.OptionError as exc:
+        if comm.rank == 0:
+            print(f"bench_assembly: error: {exc}", file=sys.stderr, flush=True)
+        return 2
     clock = Clock(comm)
     load0 = list(os.getloadavg())
     n = opts["n"]
@@ -775,7 +784,6 @@ def main():
         "reason": "python3-dolfin is not installed; apt-get -s install python3-dolfin would "
                   "upgrade installed packages (curl, libcurl4, libcurl3-gnutls, libcurl3-nss), "
                   "so it was not installed (numbers from the issue are used)"}
-    options.check_unused()
     if comm.rank == 0:
         os.makedirs(opts["output_dir"], exist_ok=True)
         path = os.path.join(opts["output_dir"], "bench.json")
@@ -783,7 +791,14 @@ def main():
             json.dump(result, f, indent=1)
         print_table(result)
         print(f"\nwritten {path}", flush=True)
+    try:  # after writing: a misspelt option should not cost the measurements
+        options.check_unused()
+    except options.OptionError as exc:
+        if comm.rank == 0:
+            print(f"bench_assembly: error: {exc}", file=sys.stderr, flush=True)
+        return 2
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())
