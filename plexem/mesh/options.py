@@ -5,6 +5,14 @@
   -mesh_box_lower x,y,z / -mesh_box_upper x,y,z  corners (default unit cube)
   -mesh_size h                      target edge length of the ring (default 0.0625 cm)
   -mesh_file path                   a .msh or any hexahedral mesh meshio reads
+  -mesh_type ellipsoid              a truncated prolate ellipsoidal shell (plexem.mesh.ellipsoid):
+    -ellipsoid_preset paper|benchmark  the paper's ventricle (default) or the benchmark's
+    -mesh_size h                    target edge length (preset default: paper 0.21 cm, about
+                                    13,800 cells; 0.1125 gives about 85,000; benchmark 1 mm)
+    -ellipsoid_endo a,c / -ellipsoid_epi a,c   (short, long) semi-axes, override the preset
+    -ellipsoid_base b               truncation plane (coordinate along the long axis)
+    -ellipsoid_axis x|y|z           long axis;  -ellipsoid_layers n  cells through the wall
+    -ellipsoid_msh path             keep the generated gmsh file there
 Partitioning: -petscpartitioner_type (see plexem.mesh.build.distribute).
 ``refinement`` k halves the cell size k times (box: faces * 2^k, ring: size / 2^k); a file
 mesh cannot be refined that way.
@@ -14,7 +22,7 @@ from plexem import options
 from plexem.mesh.build import create_box
 from plexem.mesh.core import MeshError
 
-MESH_TYPES = ("box", "ring", "file")
+MESH_TYPES = ("box", "ring", "file", "ellipsoid")
 
 
 def mesh_from_options(refinement=0, prefix="mesh_", default_type="box"):
@@ -31,6 +39,11 @@ def mesh_from_options(refinement=0, prefix="mesh_", default_type="box"):
 
         size = options.get_real(prefix + "size", 0.0625, positive=True)
         return create_ring(size=size / scale)
+    if kind == "ellipsoid":
+        from plexem.mesh.ellipsoid import create_ellipsoid
+
+        return create_ellipsoid(ellipsoid_from_options(prefix, refinement),
+                                msh_path=options.get_string("ellipsoid_msh"))
     path = options.get_string(prefix + "file")
     if not path:
         raise MeshError(f"-{prefix}type file needs -{prefix}file PATH")
@@ -40,3 +53,20 @@ def mesh_from_options(refinement=0, prefix="mesh_", default_type="box"):
     from plexem.mesh.importer import read_mesh
 
     return read_mesh(path)
+
+
+def ellipsoid_from_options(prefix="mesh_", refinement=0):
+    """The EllipsoidShell of the -ellipsoid_* options (a preset with overrides)."""
+    from plexem.mesh.ellipsoid import AXES, PRESETS, preset
+
+    name = options.get_string("ellipsoid_preset", "paper", choices=tuple(PRESETS))
+    size = options.get_real(prefix + "size", PRESETS[name]["size"], positive=True)
+    endo = options.get_real_list("ellipsoid_endo", None, length=2)
+    epi = options.get_real_list("ellipsoid_epi", None, length=2)
+    base = options.get_real("ellipsoid_base", None)
+    axis = options.get_string("ellipsoid_axis", PRESETS[name]["axis"], choices=AXES)
+    layers = options.get_int("ellipsoid_layers", None, minimum=1)
+    if layers is not None:
+        layers *= 2 ** refinement
+    return preset(name, endo=endo, epi=epi, base=base, axis=axis,
+                  size=size / 2 ** refinement, layers=layers)
