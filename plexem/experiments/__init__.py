@@ -10,6 +10,7 @@ EXPERIMENTS = {
     "single_cell": "plexem.experiments.single_cell",
     "cv_strip": "plexem.experiments.cv_strip",
     "monodomain": "plexem.experiments.monodomain",
+    "lv_fibres": "plexem.experiments.lv_fibres",
 }
 
 
