@@ -246,3 +246,14 @@ def test_lv_fibres_experiment(tmp_path):
     assert s["comparison"]["method"] == "q1"
     for name in ("lv_fibres.xdmf", "lv_fibres.h5", "lv_fibres.png"):
         assert (out / name).stat().st_size > 0
+
+
+@pytest.mark.parallel
+def test_one_cell_through_the_wall():
+    # Q1: every vertex is on endo or epi, nothing to solve; mixed: still a saddle point.
+    mesh = create_ellipsoid(preset("benchmark", size=3.0, layers=1))
+    for method in ("q1", "mixed"):
+        pot = compute_fibres(mesh, method).potential
+        assert np.all((pot.phi_node == 0) | (pot.phi_node == 1))
+        assert COMM.allreduce(float(np.abs(pot.phi_cell - 0.5).max(initial=0)),
+                              op=MPI.MAX) < 0.2

@@ -138,6 +138,8 @@ def _solve(mat, rhs, prefix, comm):
     """Solve mat x = rhs with the KSP of ``prefix``; returns (x, iterations)."""
     for key, val in KSP_DEFAULTS.items():
         options.set_default(prefix + key, val)
+    if mat.getSize()[0] == 0:  # every dof constrained (one cell through the wall, Q1)
+        return rhs.duplicate(), 0
     ksp = PETSc.KSP().create(comm=comm)
     ksp.setOptionsPrefix(prefix)
     ksp.setOperators(mat)
