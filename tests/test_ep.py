@@ -65,20 +65,47 @@ def test_ijacobian_taylor(mass):
 
 
 @pytest.mark.parallel
+@pytest.mark.parametrize("per_point", [True, False])
+def test_fast_diffusion_residual_equals_the_generic_form(per_point):
+    """K0 v + the compiled v-dependent part equals the generic assembly of the monodomain
+    residual kernel (same Gauss points) to round-off."""
+    from plexem.fem.assembly import Form
+    from plexem.physics import monodomain
+
+    mesh = _slab()
+    F = _deformation(mesh)
+    if not per_point:
+        F = np.ascontiguousarray(F[:, 0])
+    diffusion = DIFFUSION.values({"d0": 1.5, "d1": 0.4, "d2": 0.3})
+    fibres = np.tile([0.6, 0.8, 0.0], (mesh.num_cells, 1))
+    ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), diffusion=diffusion,
+                  fibres=fibres, deformation=F)
+    ep.set_state(*_smooth_state(mesh))
+    v = ep.mass.createVecRight()
+    v.getArray()[:] = ep.owned_state()[:, 0]
+    fast = v.duplicate()
+    ep._diffusion(v, fast)
+    generic = Form(ep.vspace, monodomain.residual, None, constants=ep.constants, aux=ep.aux)
+    ref = generic.assemble_residual(v, v.duplicate())
+    scale = ref.norm(3)  # infinity norm
+    ref.axpy(-1.0, fast)
+    assert scale > 0 and ref.norm(3) < 1e-12 * scale
+
+
+@pytest.mark.parallel
 def test_zero_flux_diffusion_conserves_the_integral_of_v():
     mesh = _slab()
     with petsc_options(**TIGHT):
         ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), reactions=False,
                       diffusion=DIFFUSION.values({"d0": 2.0, "d1": 0.5, "d2": 0.2}))
     ep.set_state(*_smooth_state(mesh))
-    ones = ep.state.duplicate()
-    ones.set(1.0)
-    mv = ep.state.duplicate()
+    v = ep.mass.createVecRight()
+    mv = v.duplicate()
 
     def total():
-        ep.mass.mult(ep.state, mv)
-        arr = mv.getArray(readonly=True).reshape(-1, 3)
-        return mesh.comm.allreduce(float(arr[:, 0].sum()))
+        v.getArray()[:] = ep.owned_state()[:, 0]
+        ep.mass.mult(v, mv)
+        return mesh.comm.allreduce(float(mv.getArray(readonly=True).sum()))
 
     before = total()
     ep.run(3.0, 0.1)

@@ -22,23 +22,41 @@ used later (2c, 2d, 3, 4, 5, a2, ...) assume an identity mass (F = Udot + f(U));
 ``-ep_mass lumped``, which divides the v rows by the lumped mass (F = Udot + M_L^-1 K v).
 With the consistent mass only ars111, 1bee, l2 and ars122 are consistent; others are refused.
 
+Linear algebra.  Only v diffuses: the I-Jacobian is shift * M + dK(v)/dv on the v rows and
+shift * I on the n and xi rows.  The v operators live on a scalar Q1 space (27 nonzeros per
+row): the mass M, the v-independent stiffness K0 = K(0) (isotropic D0/2 part plus the fibre
+term), and the exact v-block Jacobian J_v.  The TS Jacobian is an AIJ matrix over (v, n, xi)
+with exactly that sparsity (v rows couple to v columns only, n and xi rows are diagonal), so
+a MatMult costs about a third of the 3x3-block matrix DMCreateMatrix would give (9x fewer
+nonzeros).  The residual is M vdot + K0 v + R1(v), where R1(v) = int (D1 v + D2 v^2) J C^-1
+grad v . grad w is integrated at the same Gauss points as the generic form by a compiled
+loop over precomputed per-point tensors (P = w det J invJ (J C^-1) invJ^T, six numbers per
+point); with D1 = D2 = 0 the residual is two MatMults.  It equals the generic Form residual
+to round-off (tests/test_ep.py).  Reusing the Jacobian and preconditioner between Newton
+iterations and steps is PETSc's -ep_snes_lag_jacobian / -ep_snes_lag_preconditioner (with
+..._persists); the residual is always exact, so the |F|_inf test stays honest.  A lagged
+Jacobian is rebuilt by ``run`` when dt or the deformation changes.
+
 Options (prefix ep_, plus PETSc's own -ep_ts_*, -ep_snes_*, -ep_ksp_*, -ep_pc_*):
   -ep_mass consistent|lumped       mass of v in the I-function
   -ep_snes_linf_atol 1e-7          Newton stops when |F|_inf < atol (the paper's test); 0
                                    leaves PETSc's default tests
 """
 
+import numba
 import numpy as np
+from mpi4py import MPI
 
 from plexem import options
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.space import Field, FunctionSpace
 from plexem.fem.standard import mass_first_jacobian, unit_source_first
+from plexem.mesh._bulk import range_offsets
 from plexem.petsc import init, register_imex_euler
 from plexem.physics import monodomain
 from plexem.physics.activation import ACTIVATION
 from plexem.physics.cell_model import cell_rhs_nodes
-from plexem.physics.diffusion import DIFFUSION
+from plexem.physics.diffusion import DIFFUSION, I_D1, I_D2, pullback
 from plexem.physics.diffusion import constants as diffusion_constants
 from plexem.physics.karma import KARMA
 from plexem.solvers.nonlinear import SolverDivergedError, _reason_name
@@ -58,6 +76,66 @@ def parameter_values(pset):
     return {n: options.get_real(pset.prefix + n, pset.defaults[n]) for n in pset.names}
 
 
+@numba.njit(cache=True)
+def _point_tensors(invj, wdet, F, per_point, out):
+    """out[c, q] = w det J invJ (J_F C^-1) invJ^T as (xx, yy, zz, xy, xz, yz), where J_F C^-1
+    = det F F^-1 F^-T; F is (ncells, 9) or, with per_point, (ncells, nq, 9)."""
+    nc, nq = wdet.shape
+    Fm = np.empty((3, 3))
+    Fi = np.empty((3, 3))
+    A = np.empty((3, 3))
+    T = np.empty((3, 3))
+    for c in range(nc):
+        for q in range(nq):
+            for i in range(3):
+                for j in range(3):
+                    Fm[i, j] = F[c, q, 3 * i + j] if per_point else F[c, 0, 3 * i + j]
+            det = pullback(Fm, Fi)
+            for i in range(3):
+                for j in range(3):
+                    A[i, j] = det * (Fi[i, 0] * Fi[j, 0] + Fi[i, 1] * Fi[j, 1]
+                                     + Fi[i, 2] * Fi[j, 2])
+            g = invj[c, q]
+            for i in range(3):
+                for j in range(3):
+                    T[i, j] = g[i, 0] * A[0, j] + g[i, 1] * A[1, j] + g[i, 2] * A[2, j]
+            w = wdet[c, q]
+            for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+                out[c, q, k] = w * (T[i, 0] * g[j, 0] + T[i, 1] * g[j, 1] + T[i, 2] * g[j, 2])
+
+
+@numba.njit(cache=True)
+def _nonlinear_residual(cell_dofs, phi, dphi, ptens, d1, d2, vloc, rloc):
+    """rloc += int (d1 v + d2 v^2) (J C^-1 grad v) . grad w over every cell (Q1, scalar)."""
+    nc = cell_dofs.shape[0]
+    nq = phi.shape[0]
+    ve = np.empty(8)
+    re = np.empty(8)
+    for c in range(nc):
+        for i in range(8):
+            ve[i] = vloc[cell_dofs[c, i]]
+            re[i] = 0.0
+        for q in range(nq):
+            vq = 0.0
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+            for i in range(8):
+                vq += phi[q, i] * ve[i]
+                g0 += dphi[q, i, 0] * ve[i]
+                g1 += dphi[q, i, 1] * ve[i]
+                g2 += dphi[q, i, 2] * ve[i]
+            a = (d1 + d2 * vq) * vq
+            p = ptens[c, q]
+            s0 = a * (p[0] * g0 + p[3] * g1 + p[4] * g2)
+            s1 = a * (p[3] * g0 + p[1] * g1 + p[5] * g2)
+            s2 = a * (p[4] * g0 + p[5] * g1 + p[2] * g2)
+            for i in range(8):
+                re[i] += dphi[q, i, 0] * s0 + dphi[q, i, 1] * s1 + dphi[q, i, 2] * s2
+        for i in range(8):
+            rloc[cell_dofs[c, i]] += re[i]
+
+
 class EPSolver:
     """TS ARKIMEX for (v, n, xi) on a mesh; fields exposed as arrays for the coupling.
 
@@ -65,6 +143,8 @@ class EPSolver:
     ``fibres``: f0 per cell (ncells x 3) or per vertex (nverts x 3), default x.
     ``deformation``: F per cell (ncells x 9) or per quadrature point (ncells x nq x 9),
     default identity; ``set_deformation`` updates it between steps.
+    Matrices: ``mass`` (consistent mass of v, scalar space ``vspace``), ``stiffness`` (K0),
+    ``jacobian`` (the TS I-Jacobian over (v, n, xi)).
     """
 
     def __init__(self, mesh, temperature, pulses=(), karma=None, activation=None,
@@ -73,15 +153,18 @@ class EPSolver:
         self.reactions = bool(reactions)
         self.prefix = prefix
         self.space = FunctionSpace(mesh, [Field(f, "Q1", 1) for f in FIELDS], name="ep")
+        self.vspace = FunctionSpace(mesh, [Field("v", "Q1", 1)], name="ep_v")
         self.karma = KARMA.array(karma or KARMA.defaults)
         self.activation = ACTIVATION.array(activation or ACTIVATION.defaults)
         kd = diffusion_constants(diffusion or DIFFUSION.defaults)
         self.constants = np.concatenate([kd, [0.0, 1.0]])  # SHIFT, MASS (monodomain.py)
+        self.nonlinear = bool(kd[I_D1] != 0.0 or kd[I_D2] != 0.0)
         self.mass_mode = options.get_string(prefix + "mass", "consistent",
                                             choices=("consistent", "lumped"))
         self.linf_atol = options.get_real(prefix + "snes_linf_atol", 1e-7, nonnegative=True)
         self._build_aux(fibres, deformation)
-        self.form = Form(self.space, monodomain.residual, monodomain.jacobian,
+        # The exact v-block Jacobian (generic compiled assembly of the monodomain kernels).
+        self.form = Form(self.vspace, monodomain.residual, monodomain.jacobian,
                          constants=self.constants, aux=self.aux)
         self._owned_layout()
         temperature = np.asarray(temperature, dtype=float)
@@ -92,17 +175,27 @@ class EPSolver:
         self.pulses = list(pulses)
         self.pulse_masks = [np.ascontiguousarray(p.mask(mesh)[self.owned_vertices])
                             for p in self.pulses]
+        self._v = self.vspace.create_global_vec()
+        self._vdot = self._v.duplicate()
+        self._kv = self._v.duplicate()
+        self._fv = self._v.duplicate()
+        self._rv = self._v.duplicate()
+        self._vloc = self.vspace.create_local_vec()
+        self._rloc = self.vspace.create_local_vec()
         self._build_mass()
+        self._build_stiffness()
+        self._build_jacobian()
         self._build_ts()
         self.state = self.space.create_global_vec()
         self.state.zeroEntries()  # resting state v = n = xi = 0
         self.newton_its = []
         self.ksp_its = []
+        self._jacobian_dt = None
 
     # -- set-up -----------------------------------------------------------------------------
     def _build_aux(self, fibres, deformation):
         mesh = self.mesh
-        nq = self.space.quadrature.points.shape[0]
+        nq = self.vspace.quadrature.points.shape[0]
         if fibres is None:
             fibres = np.tile([1.0, 0.0, 0.0], (mesh.num_cells, 1))
         fibres = np.asarray(fibres, dtype=float)
@@ -135,41 +228,107 @@ class EPSolver:
             self.aux.point[...] = F
         else:
             self.aux.cell[:, -9:] = F.reshape(-1, 9)
+        self._build_stiffness()
+        self._kv_memo = np.zeros(0)
+        self._jacobian_dt = -1.0  # a lagged Jacobian is rebuilt by the next run()
 
     def _owned_layout(self):
-        """Owned vertices in the order of the global Vec's (v, n, xi) triples."""
+        """Owned vertices in the order of the global Vec's (v, n, xi) triples; checks that the
+        scalar v space numbers the vertices the same way (global index of v = 3 x scalar)."""
         mesh = self.mesh
-        gsec = self.space.global_section
+        offs = range_offsets(self.space.global_section, mesh.vstart, mesh.vend).astype(np.int64)
+        voffs = range_offsets(self.vspace.global_section, mesh.vstart,
+                              mesh.vend).astype(np.int64)
         rstart = self.space.create_global_vec().getOwnershipRange()[0]
-        offs = np.array([gsec.getOffset(v) for v in range(mesh.vstart, mesh.vend)])
         owned = np.flatnonzero(offs >= 0)
         order = np.argsort(offs[owned])
         self.owned_vertices = owned[order]
         pos = (offs[self.owned_vertices] - rstart) // 3
         assert np.array_equal(pos, np.arange(len(pos))), "unexpected global dof layout"
-        # Local (ghosted) dof indices of n and xi at owned vertices, and of v.
-        sec = self.space.section
-        base = np.array([sec.getOffset(v + mesh.vstart) for v in self.owned_vertices])
-        self._local_v = base
-        self._local_nxi = np.concatenate([base + 1, base + 2])
+        dec = np.where(offs >= 0, offs, -(offs + 1))
+        vdec = np.where(voffs >= 0, voffs, -(voffs + 1))
+        assert np.array_equal(dec, 3 * vdec) and np.array_equal(offs >= 0, voffs >= 0), \
+            "the v space and the (v, n, xi) space number the vertices differently"
+        # Local (ghosted) dof offsets of (v, n, xi) at every local vertex.
+        self._vertex_base = range_offsets(self.space.section, mesh.vstart,
+                                          mesh.vend).astype(np.int64)
 
     def _build_mass(self):
-        space = self.space
-        ml = space.create_global_vec()
-        lumped = Form(space, unit_source_first, None)
-        zero = space.create_global_vec()
+        vs = self.vspace
+        zero = vs.create_global_vec()
         zero.zeroEntries()
-        lumped.assemble_residual(zero, ml)
-        arr = ml.getArray().reshape(-1, 3)
-        arr[:, 1:] = 1.0  # n and xi rows carry an identity "mass"
+        ml = vs.create_global_vec()
+        Form(vs, unit_source_first, None).assemble_residual(zero, ml)
         self.lumped_mass = ml
         self.inv_lumped_mass = ml.copy()
         self.inv_lumped_mass.reciprocal()
+        self.mass = None
         if self.mass_mode == "consistent":
-            self.mass = space.create_matrix()
-            Form(space, None, mass_first_jacobian).assemble_jacobian(
-                zero, self.mass, diagonal=(self._local_nxi, np.ones(len(self._local_nxi))))
+            self.mass = vs.create_matrix()
+            Form(vs, None, mass_first_jacobian).assemble_jacobian(zero, self.mass)
         zero.destroy()
+
+    def _build_stiffness(self):
+        """K0 = K(v = 0) (the Jacobian at v = 0 without mass) and the per-point tensors of the
+        v-dependent part."""
+        vs = self.vspace
+        k = self.constants.copy()
+        k[monodomain.SHIFT] = 0.0
+        k[monodomain.MASS] = 0.0
+        zero = vs.create_global_vec()
+        zero.zeroEntries()
+        if getattr(self, "stiffness", None) is None:
+            self.stiffness = vs.create_matrix()
+        Form(vs, monodomain.residual, monodomain.jacobian, constants=k,
+             aux=self.aux).assemble_jacobian(zero, self.stiffness)
+        zero.destroy()
+        g = self.form.geometry
+        if self.nonlinear:
+            if self._deformation_per_point:
+                F = self.aux.point
+            else:
+                F = np.ascontiguousarray(self.aux.cell[:, None, -9:])
+            self._ptens = np.empty(g.wdet.shape + (6,))
+            _point_tensors(g.invj, g.wdet, F, self._deformation_per_point, self._ptens)
+
+    def _build_jacobian(self):
+        """The v-block Jacobian (scalar AIJ) and the (v, n, xi) AIJ with its exact pattern."""
+        self.jv = self.vspace.create_matrix()
+        u = self.vspace.create_global_vec()
+        u.zeroEntries()
+        self.form.constants[monodomain.SHIFT] = 1.0
+        self.form.assemble_jacobian(u, self.jv)
+        u.destroy()
+        ai, aj, av = self.jv.getValuesCSR()
+        nloc = len(ai) - 1
+        rstart = self._v.getOwnershipRange()[0]
+        lens = np.diff(ai)
+        lens3 = np.empty(3 * nloc, dtype=np.int64)
+        lens3[0::3] = lens
+        lens3[1::3] = 1
+        lens3[2::3] = 1
+        ai3 = np.zeros(3 * nloc + 1, dtype=np.int64)
+        np.cumsum(lens3, out=ai3[1:])
+        aj3 = np.empty(ai3[-1], dtype=np.int64)
+        vrow = np.repeat(ai3[0:-1:3], lens) + (np.arange(len(aj)) - np.repeat(ai[:-1], lens))
+        self._vpos = vrow
+        aj3[vrow] = 3 * aj
+        rows = 3 * (rstart + np.arange(nloc))
+        self._npos = ai3[1::3][:nloc]
+        self._xipos = ai3[2::3][:nloc]
+        aj3[self._npos] = rows + 1
+        aj3[self._xipos] = rows + 2
+        it = PETSc.IntType
+        self._ai3 = ai3.astype(it)
+        self._aj3 = aj3.astype(it)
+        self._av3 = np.zeros(len(aj3))
+        n3 = 3 * nloc
+        mat = PETSc.Mat().createAIJ(((n3, PETSc.DECIDE), (n3, PETSc.DECIDE)),
+                                    csr=(self._ai3, self._aj3, self._av3),
+                                    comm=self.vspace.dm.comm)
+        mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        mat.assemble()
+        self.jacobian = mat
 
     def _build_ts(self):
         p = self.prefix
@@ -186,14 +345,20 @@ class EPSolver:
                     f"-{p}ts_arkimex_type {kind}: this scheme's explicit first stage assumes "
                     f"an identity mass; use -{p}mass lumped, or a type among "
                     f"{', '.join(CONSISTENT_MASS_TYPES)} with the consistent mass")
+        # ars111's stage equation is M (Y - Z)/dt + K(Y) Y = 0 with Z = U_n + dt G(t_n, U_n):
+        # Newton starts from Z (the explicit Euler predictor) rather than from U_n, so its
+        # first residual is the small diffusion term only (measured: one Newton iteration
+        # per step instead of 1.5 to 2).  -ep_initial_guess previous keeps PETSc's U_n.
+        guess = options.get_string(p + "initial_guess", "explicit",
+                                   choices=("explicit", "previous"))
+        self._predict = (guess == "explicit" and options.get_string(p + "ts_type") == "arkimex"
+                         and options.get_string(p + "ts_arkimex_type").lower() == "ars111")
         space = self.space
         ts = PETSc.TS().create(comm=space.dm.comm)
         ts.setOptionsPrefix(p)
         ts.setDM(space.dm)
         self._f = space.create_global_vec()
         self._g = space.create_global_vec()
-        self._k = space.create_global_vec()
-        self.jacobian = space.create_matrix()
         ts.setIFunction(self._ifunction, self._f)
         ts.setIJacobian(self._ijacobian, self.jacobian, self.jacobian)
         ts.setRHSFunction(self._rhs, self._g)
@@ -201,43 +366,107 @@ class EPSolver:
         snes = ts.getSNES()
         if self.linf_atol > 0:
             snes.setConvergenceTest(self._converged)
+        if self._predict:
+            snes.setInitialGuess(self._initial_guess)
         self.ts = ts
+        # Memos (exact reuse, compared by value): ARKIMEX evaluates G(t_n+1, U_n+1) at the
+        # last stage of a step and again at the first stage of the next, and K(v) v at the
+        # last Newton iterate and again (with Udot = 0) at the next explicit first stage.
+        self._rhs_memo = (None, np.zeros(0), np.zeros(0))
+        self._kv_memo = np.zeros(0)
+
+    def _initial_guess(self, snes, x):
+        """x = U_n + dt G(t_n, U_n) (ars111; G from the first stage, just evaluated)."""
+        dt = self.ts.getTimeStep()
+        self.state.copy(x)
+        x.axpy(dt, self._g)
 
     # -- TS callbacks -----------------------------------------------------------------------
+    def _diffusion(self, v, out):
+        """out = K(v) v = K0 v + R1(v) for a global scalar Vec v."""
+        self.stiffness.mult(v, out)
+        if self.nonlinear:
+            vs = self.vspace
+            vs.global_to_local(v, self._vloc)
+            self._rloc.zeroEntries()
+            q = self.form.quadrature
+            _nonlinear_residual(vs.cell_dofs, q.phi, q.dphi, self._ptens,
+                                self.constants[I_D1], self.constants[I_D2],
+                                self._vloc.getArray(readonly=True), self._rloc.getArray())
+            vs.local_to_global(self._rloc, self._rv, add=True)
+            out.axpy(1.0, self._rv)
+        return out
+
     def _ifunction(self, ts, t, u, udot, f):
         EVENTS["EPIFunction"].begin()
+        ua = u.getArray(readonly=True).reshape(-1, 3)
+        da = udot.getArray(readonly=True).reshape(-1, 3)
+        va = self._v.getArray()
+        same = np.array_equal(self._kv_memo, ua[:, 0])
+        if self.mesh.comm.size > 1:  # every rank must take the same (collective) branch
+            same = self.mesh.comm.allreduce(same, op=MPI.LAND)
+        if not same:
+            va[:] = ua[:, 0]
+            self._diffusion(self._v, self._kv)
+            self._kv_memo = va.copy()
+        fa = f.getArray().reshape(-1, 3)
+        fa[:, 1:] = da[:, 1:]
         if self.mass_mode == "consistent":
-            self.form.assemble_residual(u, self._k)
-            self.mass.multAdd(udot, self._k, f)
+            self._vdot.getArray()[:] = da[:, 0]
+            self.mass.multAdd(self._vdot, self._kv, self._fv)
+            fa[:, 0] = self._fv.getArray(readonly=True)
         else:
-            self.form.assemble_residual(u, f)
-            f.pointwiseMult(f, self.inv_lumped_mass)
-            f.axpy(1.0, udot)
+            fa[:, 0] = da[:, 0] + self._kv.getArray(readonly=True) * \
+                self.inv_lumped_mass.getArray(readonly=True)
         EVENTS["EPIFunction"].end()
 
     def _ijacobian(self, ts, t, u, udot, shift, jmat, pmat):
         EVENTS["EPIJacobian"].begin()
-        k = self.form.constants
-        k[monodomain.SHIFT] = shift
-        if self.mass_mode == "consistent":
-            k[monodomain.MASS] = 1.0
-            diag = (self._local_nxi, np.full(len(self._local_nxi), shift))
-            self.form.assemble_jacobian(u, pmat, diagonal=diag)
-        else:
-            k[monodomain.MASS] = 0.0
-            ml = self.lumped_mass.getArray(readonly=True).reshape(-1, 3)
-            rows = np.concatenate([self._local_v, self._local_nxi])
-            vals = shift * np.concatenate([ml[:, 0], np.ones(len(self._local_nxi))])
-            self.form.assemble_jacobian(u, pmat, diagonal=(rows, vals))
-            pmat.diagonalScale(L=self.inv_lumped_mass)
+        self._assemble_jacobian(u, shift, pmat)
         if jmat != pmat:
             jmat.assemble()
         EVENTS["EPIJacobian"].end()
+
+    def _assemble_jacobian(self, u, shift, mat):
+        k = self.form.constants
+        k[monodomain.SHIFT] = shift
+        self._v.getArray()[:] = u.getArray(readonly=True).reshape(-1, 3)[:, 0]
+        if self.mass_mode == "consistent":
+            k[monodomain.MASS] = 1.0
+            self.form.assemble_jacobian(self._v, self.jv)
+        else:
+            k[monodomain.MASS] = 0.0
+            rows = self._local_v_rows
+            self.form.assemble_jacobian(self._v, self.jv, diagonal=(
+                rows, shift * self.lumped_mass.getArray(readonly=True)))
+            self.jv.diagonalScale(L=self.inv_lumped_mass)
+        _, _, av = self.jv.getValuesCSR()
+        self._av3[self._vpos] = av
+        self._av3[self._npos] = shift
+        self._av3[self._xipos] = shift
+        mat.setValuesCSR(self._ai3, self._aj3, self._av3)
+        mat.assemble()
+        self._jacobian_dt = 1.0 / shift
+
+    @property
+    def _local_v_rows(self):
+        """Local dof indices (scalar space) of the owned vertices, in global order."""
+        if getattr(self, "_vrows", None) is None:
+            self._vrows = range_offsets(self.vspace.section, self.mesh.vstart,
+                                        self.mesh.vend).astype(np.int64)[self.owned_vertices]
+        return self._vrows
 
     def _rhs(self, ts, t, u, g):
         EVENTS["EPReaction"].begin()
         state = u.getArray(readonly=True).reshape(-1, 3)
         out = g.getArray().reshape(-1, 3)
+        t_memo, u_memo, g_memo = self._rhs_memo
+        if t == t_memo and np.array_equal(state, u_memo):
+            out[...] = g_memo
+            if g != self._g:
+                g.copy(self._g)
+            EVENTS["EPReaction"].end()
+            return
         if self.reactions:
             cell_rhs_nodes(state, self.temperature_owned, self.karma, self.activation, out)
         else:
@@ -245,6 +474,9 @@ class EPSolver:
         for pulse, mask in zip(self.pulses, self.pulse_masks):
             if pulse.active(t):
                 out[mask, 0] += pulse.amplitude
+        self._rhs_memo = (t, state.copy(), out.copy())
+        if g != self._g:
+            g.copy(self._g)
         EVENTS["EPReaction"].end()
 
     def _converged(self, snes, it, norms):
@@ -260,12 +492,20 @@ class EPSolver:
     # -- running ----------------------------------------------------------------------------
     def run(self, t_end, dt, observe=None, t0=0.0):
         """Advance the state from t0 to t_end with steps dt, calling observe(solver, t)
-        after every step (return True from it to stop early).  Returns the final time."""
+        after every step (return True from it to stop early).  Returns the final time.
+
+        With a lagged Jacobian (-ep_snes_lag_jacobian > 1 or -1 with ..._persists) the
+        Jacobian is rebuilt here, at the backward Euler shift 1/dt, when dt or the
+        deformation changed since it was built."""
         if not dt > 0:
             raise options.OptionError(f"the EP time step must be positive, got dt = {dt}")
         if not t_end > t0:
             raise options.OptionError(f"the end time {t_end} must exceed the start time {t0}")
         ts = self.ts
+        snes = ts.getSNES()
+        lag = PETSc.Options().getInt(self.prefix + "snes_lag_jacobian", 1)
+        if lag != 1 and self._jacobian_dt is not None and self._jacobian_dt != dt:
+            self._ijacobian(ts, t0, self.state, None, 1.0 / dt, self.jacobian, self.jacobian)
         ts.setTime(t0)
         ts.setTimeStep(dt)
         ts.setMaxTime(t_end)
@@ -277,7 +517,6 @@ class EPSolver:
         ts.solve(self.state)
         reason = ts.getConvergedReason()
         if reason < 0:
-            snes = ts.getSNES()
             hist = snes.getConvergenceHistory()[0] if snes.getConvergenceHistory() else []
             raise SolverDivergedError(
                 f"{self.prefix}ts failed at step {ts.getStepNumber()}, t = {ts.getTime():.6g} ms"
@@ -318,10 +557,6 @@ class EPSolver:
         """(nverts x 3) array of (v, n, xi) at all local vertices, ghosts included."""
         loc = self.space.global_to_local(self.state)
         arr = loc.getArray(readonly=True)
-        if getattr(self, "_vertex_base", None) is None:
-            sec = self.space.section
-            self._vertex_base = np.array([sec.getOffset(v)
-                                          for v in range(self.mesh.vstart, self.mesh.vend)])
         out = arr[self._vertex_base[:, None] + np.arange(3)[None, :]].copy()
         loc.destroy()
         return out
