@@ -114,6 +114,15 @@ def register_imex_euler():
     return "ars111"
 
 
+def dm_mat_type(dm):
+    """The matrix type DMCreateMatrix would use for ``dm`` (DMGetMatType: DMSetMatType's,
+    or -dm_mat_type through DMSetFromOptions; default aij).  petsc4py 3.18 has no getter."""
+    lib = _aij()
+    name = ctypes.c_char_p()
+    _check(lib["DMGetMatType"](dm.handle, ctypes.byref(name)), "DMGetMatType")
+    return name.value.decode()
+
+
 # -- direct access to AIJ matrices --------------------------------------------------------
 _aij_lib = {}
 
@@ -135,6 +144,7 @@ def _aij():
                                 pp, pp, ctypes.POINTER(ctypes.c_int)],
             "MatSeqAIJGetArray": [ptr, pp],
             "MatSeqAIJRestoreArray": [ptr, pp],
+            "DMGetMatType": [ptr, ctypes.POINTER(ctypes.c_char_p)],
         }
         for name, args in protos.items():
             fn = getattr(lib, name)

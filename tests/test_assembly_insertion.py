@@ -12,7 +12,8 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 from plexem.fem import assembly
-from plexem.fem.assembly import Form
+from plexem.fem.assembly import Aux, Form
+from plexem.fem.codegen import kernel_reads
 from plexem.fem.space import DirichletBC, Field, FunctionSpace
 from plexem.fem.standard import laplace_jacobian
 from plexem.mesh.build import create_box
@@ -25,9 +26,8 @@ RTOL = 1e-14
 # -- kernels ----------------------------------------------------------------------------------
 @numba.njit(cache=True)
 def _coupled_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
-    """Every block nonzero, different per block, depending on x and u (nonlinear), scaled by
-    k[0]; blocks (c, c) of the Q1 components alike where x[0] < k[1], so that identical
-    blocks are found at an element's first point and part ways inside it."""
+    """Every block nonzero, depending on x and u (nonlinear), scaled by k[0]; the diagonal
+    blocks alike where x[0] < k[1] and not beyond (within some elements)."""
     n = g0.shape[0]
     for c in range(n):
         for e in range(n):
@@ -109,7 +109,7 @@ def _linear_residual(u, gu, a, ga, x, k, f0, f1):
 
 @numba.njit(cache=True)
 def _linear_g3(c, e, d, f, x):
-    """Diagonal blocks alike for x[0] < 0.5 and different beyond (within some cells)."""
+    """g3 of the linear operator: diagonal blocks alike for x[0] < 0.5, not beyond."""
     if c == e:
         bump = 0.5 * c if x[0] >= 0.5 else 0.0
         return (1.0 + bump) if d == f else 0.0
@@ -128,6 +128,53 @@ def _linear_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
                 g2[c, e, d] = 0.2 * s
                 for f in range(3):
                     g3[c, e, d, f] = _linear_g3(c, e, d, f, x)
+
+
+@numba.njit(cache=True)
+def _aux_residual(u, gu, a, ga, x, k, f0, f1):
+    """Linear in u, with coefficients from the nodal aux a[0] (and its gradient) and the
+    cell aux a[1]."""
+    n = f0.shape[0]
+    for c in range(n):
+        f0[c] = (1.0 + a[0] * a[0]) * u[c] + a[1] * gu[c, 0]
+        for d in range(3):
+            f1[c, d] = (2.0 + a[1]) * gu[c, d] + ga[0, d] * u[c]
+
+
+@numba.njit(cache=True)
+def _aux_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    """The Jacobian of _aux_residual: reads the aux fields only (not u, gu or x)."""
+    n = g0.shape[0]
+    for c in range(n):
+        for e in range(n):
+            g0[c, e] = (1.0 + a[0] * a[0]) if c == e else 0.0
+            for d in range(3):
+                g1[c, e, d] = a[1] if (c == e and d == 0) else 0.0
+                g2[c, e, d] = ga[0, d] if c == e else 0.0
+                for f in range(3):
+                    g3[c, e, d, f] = (2.0 + a[1]) if (c == e and d == f) else 0.0
+
+
+def _helper(v):
+    return v[0]
+
+
+@numba.njit
+def _reads_via_call(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    g0[0, 0] = _helper(gu) + k[0]
+
+
+@numba.njit
+def _reads_via_closure(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    def inner():
+        return ga[0, 0]
+    g0[0, 0] = inner()
+
+
+@numba.njit
+def _reassigns(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    x = g0
+    g0[0, 0] = x[0, 0] + a[1]
 
 
 # -- set-up -----------------------------------------------------------------------------------
@@ -345,9 +392,9 @@ def test_entry_outside_pattern_falls_back(mesh, paths):
 
 @pytest.mark.parametrize("fields", [[("u", "Q1", 3)], [("u", "Q1", 2), ("p", "P0", 2)]])
 def test_jacobian_of_linear_residual(mesh, fields, paths):
-    """For a linear F, F(du) - F(0) = J du: checks the blocked element matrices (including
-    blocks found alike at an element's first point that differ later) against the residual
-    loop, which computes element vectors independently."""
+    """For a linear F, F(du) - F(0) = J du: checks the element matrices, which both
+    insertion paths share, against the residual loop, which computes element vectors
+    independently."""
     space = FunctionSpace(mesh, [Field(*f) for f in fields], bcs=[DirichletBC("u", "xmin",
                                                                               value=0.7)])
     form = Form(space, _linear_residual, _linear_jacobian)
@@ -365,6 +412,50 @@ def test_jacobian_of_linear_residual(mesh, fields, paths):
         jdu.axpy(-1.0, f1)
         assert jdu.norm() <= 1e-12 * f1.norm()
     assert _everywhere(paths["csr_ok"] == 1), paths
+
+
+@pytest.mark.parametrize("case", ["linear", "aux"])
+def test_jacobian_skipping_unread_inputs(mesh, case, paths):
+    """The loops skip the inputs a Jacobian kernel does not read (here u and gu, and x for
+    the aux kernel): its matrix must still be the derivative of a residual whose loop
+    evaluates all of them, through both insertion paths."""
+    space = FunctionSpace(mesh, [Field("u", "Q1", 2)], bcs=[DirichletBC("u", "xmin")])
+    nq = space.quadrature.points.shape[0]
+    if case == "linear":
+        res, jac, aux = _linear_residual, _linear_jacobian, None
+    else:
+        res, jac = _aux_residual, _aux_jacobian
+        m = space.mesh
+        aux = Aux(m, nq, nodal=np.sin(3.0 * m.coordinates[:, 0]) + m.coordinates[:, 1],
+                  cell=np.linspace(0.5, 1.5, m.num_cells))
+    assert kernel_reads(jac)[:5] == ((False,) * 4 + (True,) if case == "linear"
+                                     else (False, False, True, True, False))
+    assert kernel_reads(res)[:2] == (True, True)
+    form = Form(space, res, jac, aux=aux)
+    mat = space.create_matrix()
+    zero = space.create_global_vec()
+    zero.zeroEntries()
+    du = _state(space, 5)
+    f0, f1, jdu = zero.duplicate(), zero.duplicate(), zero.duplicate()
+    form.assemble_residual(zero, f0)
+    form.assemble_residual(du, f1)
+    f1.axpy(-1.0, f0)
+    for _ in range(2):  # MatSetValuesLocal, then the CSR path, each at a nonzero state
+        form.assemble_jacobian(du, mat)
+        mat.mult(du, jdu)
+        jdu.axpy(-1.0, f1)
+        assert jdu.norm() <= 1e-12 * f1.norm()
+    assert _everywhere(paths["csr_ok"] == 1), paths
+
+
+def test_kernel_reads_is_conservative():
+    """A parameter counts as read if it is passed on, captured by a nested function or
+    reassigned; unread ones are the parameters no instruction loads."""
+    assert kernel_reads(laplace_jacobian) == (False,) * 6 + (True,) * 4
+    assert kernel_reads(_reads_via_call) == (False, True, False, False, False, True, True,
+                                             False, False, False)
+    assert kernel_reads(_reads_via_closure)[:6] == (False, False, False, True, False, False)
+    assert kernel_reads(_reassigns)[:6] == (False, False, True, False, True, False)
 
 
 def test_csr_maps_of_constrained_and_ghost_dofs(mesh):

@@ -67,14 +67,19 @@ def element_layout(fam, off, stride, ndof):
 
 
 @numba.njit(cache=True, inline="always")
-def _point_t(xc, phi_q, dphi_q, invj_q, x, tb):
-    """x = physical point; tb[0] = basis values, tb[1 + d] = physical d/dx_d (4 x 8, so
-    loops over trial nodes run over contiguous memory)."""
+def _position(xc, phi_q, x):
+    """x = the physical point of the reference point with basis values phi_q."""
     for i in range(3):
         s = 0.0
         for b in range(8):
             s += phi_q[b] * xc[b, i]
         x[i] = s
+
+
+@numba.njit(cache=True, inline="always")
+def _basis_t(phi_q, dphi_q, invj_q, tb):
+    """tb[0] = basis values, tb[1 + d] = physical d/dx_d (4 x 8, so loops over trial nodes
+    run over contiguous memory)."""
     for b in range(8):
         tb[0, b] = phi_q[b]
         for d in range(3):
@@ -83,8 +88,17 @@ def _point_t(xc, phi_q, dphi_q, invj_q, x, tb):
 
 
 @numba.njit(cache=True, inline="always")
-def _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
-    """Solution and aux at point q of cell c, from the basis table tb of _point_t."""
+def _point_t(xc, phi_q, dphi_q, invj_q, x, tb):
+    """x = physical point and tb the basis table of _basis_t."""
+    _position(xc, phi_q, x)
+    _basis_t(phi_q, dphi_q, invj_q, tb)
+
+
+@numba.njit(cache=True, inline="always")
+def _solution_t(ue, fam, off, stride, tb, u, gu, value, grad):
+    """u (if ``value``) and gu (if ``grad``) at a point from the element values ue and the
+    basis table tb.  The loops pass compile-time constants (what the kernel reads), so
+    numba drops the parts not asked for."""
     ncomp = fam.shape[0]
     for k in range(ncomp):
         if fam[k] == 0:
@@ -94,19 +108,29 @@ def _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, 
             g2 = 0.0
             for b in range(8):
                 v = ue[off[k] + b * stride[k]]
-                s += tb[0, b] * v
-                g0 += tb[1, b] * v
-                g1 += tb[2, b] * v
-                g2 += tb[3, b] * v
+                if value:
+                    s += tb[0, b] * v
+                if grad:
+                    g0 += tb[1, b] * v
+                    g1 += tb[2, b] * v
+                    g2 += tb[3, b] * v
+        else:
+            s = ue[off[k]]
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+        if value:
             u[k] = s
+        if grad:
             gu[k, 0] = g0
             gu[k, 1] = g1
             gu[k, 2] = g2
-        else:
-            u[k] = ue[off[k]]
-            gu[k, 0] = 0.0
-            gu[k, 1] = 0.0
-            gu[k, 2] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, value, grad):
+    """The auxiliary fields a (if ``value``) and their gradients ga (if ``grad``) at point q
+    of cell c: nodal ones interpolated, then per cell, then per point."""
     nn = aux_n.shape[1]
     for k in range(nn):
         s = 0.0
@@ -115,110 +139,74 @@ def _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, 
         g2 = 0.0
         for b in range(8):
             v = aux_n[cv[b], k]
-            s += tb[0, b] * v
-            g0 += tb[1, b] * v
-            g1 += tb[2, b] * v
-            g2 += tb[3, b] * v
-        a[k] = s
-        ga[k, 0] = g0
-        ga[k, 1] = g1
-        ga[k, 2] = g2
+            if value:
+                s += tb[0, b] * v
+            if grad:
+                g0 += tb[1, b] * v
+                g1 += tb[2, b] * v
+                g2 += tb[3, b] * v
+        if value:
+            a[k] = s
+        if grad:
+            ga[k, 0] = g0
+            ga[k, 1] = g1
+            ga[k, 2] = g2
     nc = aux_c.shape[1]
     for k in range(nc):
-        a[nn + k] = aux_c[c, k]
-        ga[nn + k, 0] = 0.0
-        ga[nn + k, 1] = 0.0
-        ga[nn + k, 2] = 0.0
+        if value:
+            a[nn + k] = aux_c[c, k]
+        if grad:
+            ga[nn + k, 0] = 0.0
+            ga[nn + k, 1] = 0.0
+            ga[nn + k, 2] = 0.0
     for k in range(aux_q.shape[2]):
-        a[nn + nc + k] = aux_q[c, q, k]
-        ga[nn + nc + k, 0] = 0.0
-        ga[nn + nc + k, 1] = 0.0
-        ga[nn + nc + k, 2] = 0.0
+        if value:
+            a[nn + nc + k] = aux_q[c, q, k]
+        if grad:
+            ga[nn + nc + k, 0] = 0.0
+            ga[nn + nc + k, 1] = 0.0
+            ga[nn + nc + k, 2] = 0.0
 
 
 @numba.njit(cache=True, inline="always")
-def _add_blocks(kb, active, alias, flags, first_point, w, fam, tb, g0, g1, g2, g3):
+def _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
+    """Solution and aux at point q of cell c, from the basis table tb of _point_t."""
+    _solution_t(ue, fam, off, stride, tb, u, gu, True, True)
+    _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, True, True)
+
+
+@numba.njit(cache=True, inline="always")
+def _add_blocks(kb, active, w, fam, tb, g0, g1, g2, g3):
     """kb[k, l] += w * (test basis) G_kl (trial basis) for the blocks with a nonzero G_kl.
 
-    Blocks the kernel leaves at zero cost nothing (a block is zeroed when it first becomes
-    active in the element).  A block whose coefficients G_kl equal, at every point so far,
-    those of an earlier block of the same families (alias[k, l] = that block, flat index;
-    found at the element's first point) is not computed: the blocks of a vector Laplacian
-    or mass matrix are all alike.  It gets its own sums, starting from its source's, from
-    the first point where they differ; _resolve_aliases copies the rest.  flags is scratch.
-    Per test node a the coefficients h0 (of the trial value) and h1..h3 (of the trial
-    gradient) are formed first, so each entry costs at most four multiply-adds.
+    Blocks the kernel leaves at zero cost nothing: a block is zeroed when it first becomes
+    active in the element.  Per test node a the coefficients h0 (of the trial value) and
+    h1..h3 (of the trial gradient) are formed first, so each entry costs at most four
+    multiply-adds.
     """
     ncomp = fam.shape[0]
-    # Pass 1: which blocks contribute at this point (bit 0: through the trial value, bit 1:
-    # through its gradient) and which still follow their source.
-    for k in range(ncomp):
-        qk = fam[k] == 0
-        for l in range(ncomp):
-            ql = fam[l] == 0
-            # A P0 test function has no gradient and a P0 trial function none either, so
-            # g2 only matters for Q1 tests, g1 for Q1 trials, g3 for Q1 x Q1.
-            val = g0[k, l] != 0.0
-            if qk and not val:
-                val = g2[k, l, 0] != 0.0 or g2[k, l, 1] != 0.0 or g2[k, l, 2] != 0.0
-            grad = False
-            if ql:
-                grad = g1[k, l, 0] != 0.0 or g1[k, l, 1] != 0.0 or g1[k, l, 2] != 0.0
-                if qk and not grad:
-                    for d in range(3):
-                        for e in range(3):
-                            if g3[k, l, d, e] != 0.0:
-                                grad = True
-            f = (1 if val else 0) + (2 if grad else 0)
-            src = alias[k, l]
-            if src < 0 and first_point and f != 0:
-                # Candidate source: the first earlier block of the same families that
-                # contributes here and is computed itself.
-                for s in range(k * ncomp + l):
-                    ks = s // ncomp
-                    ls = s - ks * ncomp
-                    if (alias[ks, ls] < 0 and flags[ks, ls] != 0 and fam[ks] == fam[k]
-                            and fam[ls] == fam[l]):
-                        src = s
-                        break
-            if src < 0:
-                flags[k, l] = f
-                continue
-            ks = src // ncomp
-            ls = src - ks * ncomp
-            same = g0[k, l] == g0[ks, ls]
-            for d in range(3):
-                same = same and g1[k, l, d] == g1[ks, ls, d] and g2[k, l, d] == g2[ks, ls, d]
-                for e in range(3):
-                    same = same and g3[k, l, d, e] == g3[ks, ls, d, e]
-            if same:
-                alias[k, l] = src
-                flags[k, l] = 0
-                continue
-            flags[k, l] = f
-            if alias[k, l] >= 0:
-                # Diverges from its source here: continue from the source's sums so far.
-                alias[k, l] = -1
-                active[k, l] = True
-                for a_ in range(8 if qk else 1):
-                    for b in range(8):
-                        kb[k, l, a_, b] = kb[ks, ls, a_, b]
-    # Pass 2: the blocks computed themselves.  The loops over trial nodes run to
-    # tb.shape[1] (= 8) rather than a literal 8: LLVM then vectorises them (with a literal it
-    # unrolls them first, and numba leaves the SLP vectoriser off).
-    nb = tb.shape[1]
     for k in range(ncomp):
         qk = fam[k] == 0
         nk = 8 if qk else 1
         for l in range(ncomp):
-            f = flags[k, l]
-            if f == 0:
-                continue
             ql = fam[l] == 0
-            val = (f & 1) != 0
-            grad = (f & 2) != 0
-            # kb is indexed in full, not through views of a block or row: numba refcounts
-            # every view it creates, which here would cost more than the arithmetic.
+            # A P0 test function has no gradient and a P0 trial function none either, so
+            # g2 only matters for Q1 tests, g1 for Q1 trials, g3 for Q1 x Q1.
+            # Bitwise ors, not short-circuit ones: comparisons without branches.
+            val = g0[k, l] != 0.0
+            if qk:
+                val = val | (g2[k, l, 0] != 0.0) | (g2[k, l, 1] != 0.0) | (g2[k, l, 2] != 0.0)
+            grad = False
+            if ql:
+                grad = (g1[k, l, 0] != 0.0) | (g1[k, l, 1] != 0.0) | (g1[k, l, 2] != 0.0)
+                if qk:
+                    for d in range(3):
+                        grad = (grad | (g3[k, l, d, 0] != 0.0) | (g3[k, l, d, 1] != 0.0)
+                                | (g3[k, l, d, 2] != 0.0))
+            if not (val or grad):
+                continue
+            # kb is indexed in full rather than through views of a block or a row, which
+            # numba would have to reference-count.
             if not active[k, l]:
                 active[k, l] = True
                 for a_ in range(nk):
@@ -249,32 +237,15 @@ def _add_blocks(kb, active, alias, flags, first_point, w, fam, tb, g0, g1, g2, g
                     h3 = w * (p0 * g1[k, l, 2] + p1 * g3[k, l, 0, 2] + p2 * g3[k, l, 1, 2]
                               + p3 * g3[k, l, 2, 2])
                 if val and grad:
-                    for b in range(nb):
+                    for b in range(8):
                         kb[k, l, a_, b] += (h0 * tb[0, b] + h1 * tb[1, b] + h2 * tb[2, b]
                                             + h3 * tb[3, b])
                 elif grad:
-                    for b in range(nb):
+                    for b in range(8):
                         kb[k, l, a_, b] += h1 * tb[1, b] + h2 * tb[2, b] + h3 * tb[3, b]
                 else:
-                    for b in range(nb):
+                    for b in range(8):
                         kb[k, l, a_, b] += h0 * tb[0, b]
-
-
-@numba.njit(cache=True, inline="always")
-def _resolve_aliases(kb, active, alias, fam):
-    """Give the blocks that followed their source to the end of the element its sums."""
-    ncomp = fam.shape[0]
-    for k in range(ncomp):
-        for l in range(ncomp):
-            src = alias[k, l]
-            if src < 0:
-                continue
-            ks = src // ncomp
-            ls = src - ks * ncomp
-            active[k, l] = True
-            for a_ in range(8 if fam[k] == 0 else 1):
-                for b in range(8):
-                    kb[k, l, a_, b] = kb[ks, ls, a_, b]
 
 
 @numba.njit(cache=True, inline="always")
@@ -429,8 +400,7 @@ def _jacobian_scratch(ncomp, ndof, naux, mode, idx_dtype):
             np.empty((4, 8)), np.empty(3), np.empty(ncomp), np.empty((ncomp, 3)),
             np.empty(naux), np.empty((naux, 3)), np.zeros((ncomp, ncomp)),
             np.zeros((ncomp, ncomp, 3)), np.zeros((ncomp, ncomp, 3)),
-            np.zeros((ncomp, ncomp, 3, 3)), np.empty((ncomp, ncomp), dtype=np.int64),
-            np.zeros((ncomp, ncomp), dtype=np.int64))
+            np.zeros((ncomp, ncomp, 3, 3)))
 
 
 _TEMPLATE = r'''
@@ -438,8 +408,8 @@ import numba
 import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
 from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
-                              _add_blocks, _evaluate_t, _expand, _jacobian_scratch, _point_t,
-                              _resolve_aliases, _search, element_layout)
+                              _add_blocks, _aux_t, _basis_t, _expand, _jacobian_scratch,
+                              _position, _search, _solution_t, element_layout)
 
 
 @numba.njit(cache=True, inline="always")
@@ -622,7 +592,9 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
             rloc[cell_dofs[c, i]] += re[i]
 
 
-@numba.njit(cache=True)
+# fastmath "contract" lets LLVM fuse the multiply-adds of the element matrices into FMAs
+# (nothing else of fastmath): about a tenth off the element computation.
+@numba.njit(cache=True, fastmath={"contract"})
 def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi,
                        dphi, invj, wdet, aux_n, aux_c, aux_q, consts, mode, mat, rowl, cold,
                        colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost):
@@ -636,27 +608,34 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
     naux = aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2]
     nq = phi.shape[0]
     comp, node, point = element_layout(fam, off, stride, ndof)
-    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2, g3, alias,
-     flags) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
+    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2,
+     g3) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
     have_o = ia_o.shape[0] > 0
+    # What the kernel reads (codegen.kernel_reads; constants): the rest is never computed.
+    reads_u, reads_gu, reads_a, reads_ga, reads_x = jacobian_kernel_reads[:5]
     out = 0
     for ci in range(cells.shape[0]):
         c = cells[ci]
         cv = cell_vertices[c]
         dofs = cell_dofs[c]
-        for i in range(ndof):
-            ue[i] = uloc[dofs[i]]
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        if reads_u or reads_gu:
+            for i in range(ndof):
+                ue[i] = uloc[dofs[i]]
+        if reads_x:
+            for b in range(8):
+                for i in range(3):
+                    xc[b, i] = coords[cv[b], i]
         active[:, :] = False
-        alias[:, :] = -1
         for q in range(nq):
-            _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
-            _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            if reads_x:
+                _position(xc, phi[q], x)
+            _basis_t(phi[q], dphi[q], invj[c, q], tb)
+            if reads_u or reads_gu:
+                _solution_t(ue, fam, off, stride, tb, u, gu, reads_u, reads_gu)
+            if reads_a or reads_ga:
+                _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
             jacobian_kernel(u, gu, a, ga, x, consts, g0, g1, g2, g3)
-            _add_blocks(kb, active, alias, flags, q == 0, wdet[c, q], fam, tb, g0, g1, g2, g3)
-        _resolve_aliases(kb, active, alias, fam)
+            _add_blocks(kb, active, wdet[c, q], fam, tb, g0, g1, g2, g3)
         if mode == INSERT_CSR:
             # <insert csr>
             if missing:
@@ -725,7 +704,7 @@ def residual_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, 
             rloc[cell_dofs[c, i]] += re[i]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath={"contract"})
 def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off,
                        stride, fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, mode,
                        mat, rowl, cold, colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost):
@@ -737,28 +716,34 @@ def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, f
     nq = fphi.shape[1]
     aux_q = np.zeros((1, 1, 0))
     comp, node, point = element_layout(fam, off, stride, ndof)
-    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2, g3, alias,
-     flags) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
+    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2,
+     g3) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
     have_o = ia_o.shape[0] > 0
+    reads_u, reads_gu, reads_a, reads_ga, reads_x = boundary_jacobian_kernel_reads[:5]
     out = 0
     for k in range(fcells.shape[0]):
         c = fcells[k]
         lf = lfaces[k]
         cv = cell_vertices[c]
         dofs = cell_dofs[c]
-        for i in range(ndof):
-            ue[i] = uloc[dofs[i]]
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        if reads_u or reads_gu:
+            for i in range(ndof):
+                ue[i] = uloc[dofs[i]]
+        if reads_x:
+            for b in range(8):
+                for i in range(3):
+                    xc[b, i] = coords[cv[b], i]
         active[:, :] = False
-        alias[:, :] = -1
         for q in range(nq):
-            _point_t(xc, fphi[lf, q], fdphi[lf, q], finvj[k, q], x, tb)
-            _evaluate_t(c, 0, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            if reads_x:
+                _position(xc, fphi[lf, q], x)
+            _basis_t(fphi[lf, q], fdphi[lf, q], finvj[k, q], tb)
+            if reads_u or reads_gu:
+                _solution_t(ue, fam, off, stride, tb, u, gu, reads_u, reads_gu)
+            if reads_a or reads_ga:
+                _aux_t(c, 0, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
             boundary_jacobian_kernel(u, gu, a, ga, x, fnormal[k, q], consts, g0, g1, g2, g3)
-            _add_blocks(kb, active, alias, flags, q == 0, fda[k, q], fam, tb, g0, g1, g2, g3)
-        _resolve_aliases(kb, active, alias, fam)
+            _add_blocks(kb, active, fda[k, q], fam, tb, g0, g1, g2, g3)
         if mode == INSERT_CSR:
             # <insert csr>
             if missing:

@@ -9,12 +9,14 @@ dofs are left out of global Vecs and Mats (MatSetValuesLocal drops them, their l
 is negative) and their values live only in local Vecs (``insert_dirichlet``).
 """
 
+import numba
 import numpy as np
+from mpi4py import MPI
 
 from plexem.fem.reference import Quadrature
 from plexem.mesh import _bulk
 from plexem.mesh.core import set_local_section, stratum
-from plexem.petsc import init
+from plexem.petsc import dm_mat_type, init
 
 PETSc = init()
 
@@ -226,10 +228,65 @@ class FunctionSpace:
         return self.dm.createLocalVec()
 
     def create_matrix(self):
-        """A matrix preallocated from the DM's adjacency, with its local-to-global map."""
-        mat = self.dm.createMatrix()
+        """A matrix with the nonzero pattern of the element couplings, every entry present
+        (zero), and the DM's local-to-global map (constrained dofs map to negative indices).
+
+        As DMCreateMatrix: the DM's matrix type (DMSetMatType, default aij), then
+        MatSetFromOptions (so ``-mat_type`` applies), the DM's block size, MatSetDM.  For
+        seqaij/mpiaij the pattern is built from ``cell_dofs`` (``aij_pattern``) and set
+        with MatXAIJSetPreallocationCSR; other types go through DMCreateMatrix.
+        """
+        dm = self.dm
+        lgmap = dm.getLGMap()
+        probe = dm.getGlobalVec()
+        nown = probe.getLocalSize()
+        dm.restoreGlobalVec(probe)
+        mat = PETSc.Mat().create(comm=dm.comm)
+        lg = np.asarray(lgmap.getIndices())
+        bs = self._block_size(lg)
+        if lgmap.getBlockSize() not in (1, bs):  # the DM's is blocked by a common divisor
+            lgmap = PETSc.LGMap().create(lg, bsize=1, comm=dm.comm)
+        mat.setSizes(((nown, PETSc.DECIDE), (nown, PETSc.DECIDE)), bsize=bs)
+        mat.setType(dm_mat_type(dm))
+        mat.setFromOptions()
+        if mat.getType() not in ("seqaij", "mpiaij"):
+            mat.destroy()
+            mat = dm.createMatrix()
+        else:
+            comm = dm.comm.tompi4py()
+            ranges = np.concatenate([[0], np.cumsum(comm.allgather(nown))])
+            ia, ja = aij_pattern(self.cell_dofs, lg, ranges, comm)
+            mat.setPreallocationCSR((ia.astype(PETSc.IntType), ja))
+            # MatXAIJSetPreallocationCSR forbids new locations; DMCreateMatrix does not.
+            mat.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATION_ERR, False)
+            mat.setLGMap(lgmap, lgmap)
+            mat.setDM(dm)
         mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
         return mat
+
+    def _block_size(self, lg):
+        """The block size DMCreateMatrix (DMPlex) gives: the number of dofs of every point
+        with dofs, counting a partly constrained point as 1, if all agree on every rank;
+        else 1.  ``lg``: the local-to-global map (negative for constrained dofs)."""
+        mesh = self.mesh
+        sizes = []
+        nv = sum(f.ncomp for f in self.fields if f.family == "Q1")
+        if nv and mesh.num_vertices:
+            ncon = np.zeros(mesh.num_vertices, dtype=np.int64)
+            for i, f in enumerate(self.fields):
+                if f.family == "Q1":
+                    off = self.field_offsets(i)
+                    ncon += (lg[off[:, None] + np.arange(f.ncomp)[None, :]] < 0).sum(axis=1)
+            sizes.append(np.where((ncon > 0) & (ncon < nv), 1, nv))
+        nc = sum(f.ncomp for f in self.fields if f.family == "P0")
+        if nc and mesh.num_cells:
+            sizes.append(np.full(1, nc))
+        sizes = np.unique(np.concatenate(sizes)) if sizes else np.zeros(0, dtype=np.int64)
+        bs = -1 if len(sizes) == 0 else int(sizes[0]) if len(sizes) == 1 else 1
+        comm = self.mesh.comm
+        lo = comm.allreduce(bs if bs > 0 else np.iinfo(np.int32).max, op=MPI.MIN)
+        hi = comm.allreduce(bs, op=MPI.MAX)
+        return max(1, lo if lo == hi else 1)
 
     def global_to_local(self, gvec, lvec=None):
         """Scatter a global Vec to a local (ghosted) one and insert the Dirichlet values."""
@@ -286,3 +343,135 @@ class FunctionSpace:
         f = self.fields[i]
         off = self.field_offsets(i)
         return lvec.getArray(readonly=True)[off[:, None] + np.arange(f.ncomp)[None, :]]
+
+
+# -- the nonzero pattern of a matrix -----------------------------------------------------------
+@numba.njit(cache=True)
+def _dof_cells(cell_dofs, ndofs):
+    """The cells of each local dof, as CSR (offsets, cells)."""
+    count = np.zeros(ndofs + 1, dtype=np.int64)
+    for c in range(cell_dofs.shape[0]):
+        for i in range(cell_dofs.shape[1]):
+            count[cell_dofs[c, i] + 1] += 1
+    for d in range(ndofs):
+        count[d + 1] += count[d]
+    pos = count[:-1].copy()
+    cells = np.empty(count[ndofs], dtype=np.int64)
+    for c in range(cell_dofs.shape[0]):
+        for i in range(cell_dofs.shape[1]):
+            d = cell_dofs[c, i]
+            cells[pos[d]] = c
+            pos[d] += 1
+    return count, cells
+
+
+@numba.njit(cache=True)
+def _row_patterns(cell_dofs, lg, rows, dcoff, dcells, offsets, out):
+    """The global columns coupled to each local dof of ``rows``: the unconstrained global
+    indices of the dofs of its cells.  With an empty ``out``, returns their counts as
+    offsets (n + 1); otherwise writes each row's columns, sorted, at ``offsets``."""
+    n = rows.shape[0]
+    fill = out.shape[0] > 0
+    counts = np.zeros(n + 1, dtype=np.int64)
+    mark = np.full(lg.shape[0], -1, dtype=np.int64)
+    for t in range(n):
+        r = rows[t]
+        m = 0
+        start = offsets[t] if fill else 0
+        for p in range(dcoff[r], dcoff[r + 1]):
+            c = dcells[p]
+            for i in range(cell_dofs.shape[1]):
+                d = cell_dofs[c, i]
+                if mark[d] == t or lg[d] < 0:
+                    continue
+                mark[d] = t
+                if fill:
+                    out[start + m] = lg[d]
+                m += 1
+        if fill:
+            out[start:start + m].sort()
+        counts[t + 1] = counts[t] + m
+    return counts
+
+
+def _patterns(cell_dofs, lg, rows, dcoff, dcells):
+    """(ia, ja) of _row_patterns for ``rows``."""
+    none = np.zeros(0, dtype=cell_dofs.dtype)
+    ia = _row_patterns(cell_dofs, lg, rows, dcoff, dcells, np.zeros(0, dtype=np.int64), none)
+    ja = np.empty(ia[-1], dtype=cell_dofs.dtype)
+    if len(ja):
+        _row_patterns(cell_dofs, lg, rows, dcoff, dcells, ia, ja)
+    return ia, ja
+
+
+@numba.njit(cache=True)
+def _merge_rows(ia, ja, rows, cols):
+    """The union of the pattern (ia, ja; each row sorted, unique) and the entries
+    (rows, cols), sorted by row then column (duplicates allowed): a new (ia, ja)."""
+    n = ia.shape[0] - 1
+    out_ia = np.zeros(n + 1, dtype=np.int64)
+    out_ja = np.empty(ja.shape[0] + cols.shape[0], dtype=ja.dtype)
+    k = 0
+    m = 0
+    for r in range(n):
+        p = ia[r]
+        e = ia[r + 1]
+        row_start = m
+        while True:
+            have_a = p < e
+            have_b = k < rows.shape[0] and rows[k] == r
+            if not (have_a or have_b):
+                break
+            if have_b and (not have_a or cols[k] <= ja[p]):
+                v = cols[k]
+                k += 1
+            else:
+                v = ja[p]
+                p += 1
+            if m == row_start or out_ja[m - 1] != v:
+                out_ja[m] = v
+                m += 1
+        out_ia[r + 1] = m
+    return out_ia, out_ja[:m].copy()
+
+
+def aij_pattern(cell_dofs, lg, ranges, comm):
+    """(ia, ja) of the rows this rank owns: for each owned global row (in order), the sorted
+    global columns of every unconstrained dof sharing a cell with it.  ``lg`` is the local
+    to global map (negative for constrained dofs), ``ranges`` the row ownership ranges.
+
+    Each rank finds the couplings of its cells; those of rows owned by another rank are
+    sent there (the owner may not have every cell around its rows).  Collective.
+    """
+    lg = np.ascontiguousarray(lg, dtype=cell_dofs.dtype)
+    ranges = np.asarray(ranges, dtype=np.int64)
+    rank = comm.rank
+    rstart, rend = ranges[rank], ranges[rank + 1]
+    dcoff, dcells = _dof_cells(cell_dofs, lg.shape[0])
+    owned = np.flatnonzero((lg >= rstart) & (lg < rend))
+    owned = owned[np.argsort(lg[owned], kind="stable")]
+    if len(owned) != rend - rstart:
+        raise RuntimeError(f"{len(owned)} owned dofs in the local-to-global map, expected "
+                           f"{rend - rstart}")
+    ia, ja = _patterns(cell_dofs, lg, owned, dcoff, dcells)
+    if comm.size == 1:
+        return ia, ja
+    # Rows of ghost dofs: (row, column) pairs to their owners.
+    ghost = np.flatnonzero((lg >= 0) & ((lg < rstart) | (lg >= rend)))
+    gia, gja = _patterns(cell_dofs, lg, ghost, dcoff, dcells)
+    grow = np.repeat(lg[ghost].astype(np.int64), np.diff(gia))
+    dest = np.searchsorted(ranges, grow, side="right") - 1
+    order = np.argsort(dest, kind="stable")
+    send = np.empty((len(grow), 2), dtype=np.int64)
+    send[:, 0] = grow[order]
+    send[:, 1] = gja[order]
+    scount = np.bincount(dest, minlength=comm.size) * 2
+    rcount = np.array(comm.alltoall(scount.tolist()), dtype=np.int64)
+    recv = np.empty(rcount.sum(), dtype=np.int64)
+    comm.Alltoallv([send.reshape(-1), scount, MPI.INT64_T],
+                   [recv, rcount, MPI.INT64_T])
+    recv = recv.reshape(-1, 2)
+    keep = np.lexsort((recv[:, 1], recv[:, 0]))
+    recv = recv[keep]
+    return _merge_rows(ia, ja, (recv[:, 0] - rstart).astype(np.int64),
+                       recv[:, 1].astype(cell_dofs.dtype))
