@@ -11,6 +11,8 @@ EXPERIMENTS = {
     "cv_strip": "plexem.experiments.cv_strip",
     "monodomain": "plexem.experiments.monodomain",
     "lv_fibres": "plexem.experiments.lv_fibres",
+    "mms_ring": "plexem.experiments.mms_ring",
+    "beam": "plexem.experiments.beam",
 }
 
 

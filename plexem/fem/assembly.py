@@ -98,35 +98,45 @@ class Form:
     """Residual/Jacobian/functional of pointwise kernels on a FunctionSpace.
 
     ``residual``, ``jacobian``: cell kernels; ``boundary``: list of
-    (label, residual_kernel, jacobian_kernel) integrated over the faces of that label
-    (either kernel may be None); ``constants``: float array passed to every kernel;
+    (label, residual_kernel, jacobian_kernel[, constants]) integrated over the faces of that
+    label (either kernel may be None; the optional float array replaces ``constants`` for
+    those two kernels); ``constants``: float array passed to every other kernel;
     ``aux``: an Aux (or None).
     """
 
     def __init__(self, space, residual=None, jacobian=None, boundary=(), constants=(),
-                 aux=None, quadrature_order=None):
+                 aux=None, quadrature_order=None, template=None):
         self.space = space
+        # ``template``: the source of the cell loops (plexem.fem.loops.TEMPLATE by default;
+        # plexem.fem.mixed.TEMPLATE for the condensed three-field mechanics).  Its entry
+        # points have the same names and arguments; only what the kernels mean differs.
+        template = template or loops.TEMPLATE
         self.geometry = geometry_of(space, quadrature_order)
         self.quadrature = self.geometry.quadrature
         self.constants = np.ascontiguousarray(constants, dtype=np.float64).reshape(-1)
         nq = self.quadrature.points.shape[0]
         self.aux = aux or Aux(space.mesh, nq)
         self.cells = np.arange(space.mesh.num_cells, dtype=np.int64)
-        self._res = specialise(loops.TEMPLATE, {"residual_kernel": residual},
+        self._res = specialise(template, {"residual_kernel": residual},
                                ["residual_cells"])[0] if residual is not None else None
         # _jac / _jac_aij: the cell loop through MatSetValuesLocal / with the insertion modes
         # of plexem.fem.loops; the same for each boundary label in _jac_faces.
         self._jac, self._jac_aij = specialise(
-            loops.TEMPLATE, {"jacobian_kernel": jacobian},
+            template, {"jacobian_kernel": jacobian},
             ["jacobian_cells", "jacobian_cells_aij"]) if jacobian is not None else (None, None)
         self.boundary = []
         self._jac_faces = {}
-        for label, fres, fjac in boundary:
+        self._face_constants = []
+        for entry in boundary:
+            label, fres, fjac = entry[:3]
+            self._face_constants.append(
+                np.ascontiguousarray(entry[3], dtype=np.float64).reshape(-1)
+                if len(entry) > 3 else self.constants)
             r = specialise(loops.TEMPLATE, {"boundary_residual_kernel": fres},
                            ["residual_faces"])[0] if fres is not None else None
             j = None
             if fjac is not None:
-                j, self._jac_faces[label] = specialise(
+                j, self._jac_faces[len(self.boundary)] = specialise(
                     loops.TEMPLATE, {"boundary_jacobian_kernel": fjac},
                     ["jacobian_faces", "jacobian_faces_aij"])
             self.boundary.append((label, r, j))
@@ -141,13 +151,14 @@ class Form:
                 s.comp_family, s.comp_offset, s.comp_stride, q.phi, q.dphi, g.invj, g.wdet,
                 self.aux.nodal, self.aux.cell, self.aux.point, self.constants)
 
-    def _face_args(self, label, uarr):
+    def _face_args(self, index, uarr):
+        label = self.boundary[index][0]
         s = self.space
         q = self.quadrature
         cells, lfaces, invj, da, normal = self.geometry.faces(label)
         return (cells, lfaces, s.cell_dofs, s.mesh.cell_vertices, s.mesh.coordinates, uarr,
                 s.comp_family, s.comp_offset, s.comp_stride, q.face_phi, q.face_dphi, invj, da,
-                normal, self.aux.nodal, self.aux.cell, self.constants)
+                normal, self.aux.nodal, self.aux.cell, self._face_constants[index])
 
     def local_solution(self, u):
         """Local array of a global Vec ``u`` with ghosts and Dirichlet values filled in."""
@@ -160,10 +171,12 @@ class Form:
         self._rloc.zeroEntries()
         rarr = self._rloc.getArray()
         if self._res is not None:
-            self._res(*self._cell_args(uarr), rarr)
-        for label, fres, _ in self.boundary:
+            # What the cell loop returns (None for plexem.fem.loops; the smallest det F at
+            # the quadrature points for plexem.fem.mixed), for the caller's checks.
+            self.cell_status = self._res(*self._cell_args(uarr), rarr)
+        for index, (_, fres, _) in enumerate(self.boundary):
             if fres is not None:
-                fres(*self._face_args(label, uarr), rarr)
+                fres(*self._face_args(index, uarr), rarr)
         self.space.local_to_global(self._rloc, r, add=True)
         return r
 
@@ -197,9 +210,9 @@ class Form:
         ierr = 0
         if self._jac is not None:
             ierr |= self._jac(*self._cell_args(uarr), handle)
-        for label, _, fjac in self.boundary:
+        for index, (_, _, fjac) in enumerate(self.boundary):
             if fjac is not None:
-                ierr |= fjac(*self._face_args(label, uarr), handle)
+                ierr |= fjac(*self._face_args(index, uarr), handle)
         self._check(ierr)
         if diagonal is not None:
             rows, vals = _diagonal_arrays(diagonal)
@@ -212,7 +225,7 @@ class Form:
         maps = (csr.rowl, csr.cold, csr.colo)
         handle = mat.handle
         cell_args = self._cell_args(uarr) if self._jac_aij is not None else None
-        face_args = {label: self._face_args(label, uarr) for label in self._jac_faces}
+        face_args = {index: self._face_args(index, uarr) for index in self._jac_faces}
         ghosts = {}
         with contextlib.ExitStack() as stack:
             arrays = stack.enter_context(CSRArrays(csr.ad))
@@ -364,7 +377,9 @@ def integrate(space, kernel, u=None, aux=None, constants=(), label=None,
     else:
         fn = specialise(loops.TEMPLATE, {"boundary_functional_kernel": kernel},
                         ["functional_faces"])[0]
-        local = fn(*form._face_args(label, uarr))
+        form.boundary = [(label, None, None)]
+        form._face_constants = [form.constants]
+        local = fn(*form._face_args(0, uarr))
     return space.mesh.comm.allreduce(local)
 
 

@@ -1,0 +1,142 @@
+"""The paper's first test (section 4.1; MODEL.md experiment 1): convergence of the mixed
+incompressible hyperelasticity to a manufactured solution on the ring.
+
+Passive Holzapfel-Ogden (any -mech_material), fibres circumferential about y and sheets
+radial; u = u_exact on the curved faces ``inner``/``outer`` (the paper prescribes only the
+normal displacement there; plexem's u.n = g is for planar faces, so the full exact
+displacement is prescribed, which leaves the rates' argument unchanged), the exact traction
+on ``top``/``bottom`` (in the load vector, see plexem.physics.mechanics_mms).  Refined
+-mms_refinements times from -mesh_size; errors of Pi and p in L2 and of u in H1 (3^3 Gauss
+points), least-squares rates, mean Newton iterations, a PNG of error against dofs (the
+paper's Figure 2, right) and the finest fields in mms_ring.xdmf.
+"""
+
+import numpy as np
+
+from plexem import options
+from plexem.experiments.poisson import convergence_rate
+from plexem.fem.assembly import Aux, Form, integrate
+from plexem.fem.codegen import specialise
+from plexem.io.summary import write_summary
+from plexem.mesh.options import mesh_from_options
+from plexem.physics import mechanics_mms as mms
+from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
+
+ENTRIES = ["load_residual", "error_stress_cell", "error_stress_point", "error_pressure",
+           "error_displacement_h1"]
+
+
+def solve_level(mesh, material):
+    x = mesh.coordinates
+    fibres = mms.ring_frame(mesh.coordinates[mesh.cell_vertices].mean(axis=1))
+    bcs = [BoundaryCondition("dirichlet", lab, value=mms.exact_displacement_numpy)
+           for lab in ("inner", "outer")]
+    holder = {}
+
+    def loads(factor):
+        vec = holder["load"].copy()
+        vec.scale(factor)
+        return vec
+
+    ms = MechanicsSolver(mesh, fibres, bcs, material=material, loads=loads)
+    kernels = dict(zip(ENTRIES, specialise(mms.KERNEL_TEMPLATE,
+                                           {"stress_kernel": ms.stress_residual}, ENTRIES)))
+    load_form = Form(ms.space, kernels["load_residual"], None, constants=ms.constants,
+                     aux=ms.aux, quadrature_order=3)
+    load = ms.space.create_global_vec()
+    load_form.assemble_residual(ms.solution, load)
+    holder["load"] = load
+    # Start from the interpolant of the exact displacement and pressure scaled by the
+    # first load factor: Newton then follows the load path.
+    its = ms.solve(where=f"on mesh {mesh.name} ({mesh.num_global_cells} cells)")
+    del x
+    return ms, kernels, its
+
+
+def errors(ms, kernels):
+    space = ms.space
+    mesh = ms.mesh
+    nq = 27
+    if ms.formulation == "three_field":
+        pi = ms.cell_fields()["stress"]
+        aux = Aux(mesh, nq, nodal=ms.aux.nodal, cell=np.hstack([ms.aux.cell, pi]))
+        e_pi = integrate(space, kernels["error_stress_cell"], ms.solution, aux=aux,
+                         constants=ms.constants, quadrature_order=3)
+    else:
+        aux = Aux(mesh, nq, nodal=ms.aux.nodal, cell=ms.aux.cell)
+        e_pi = integrate(space, kernels["error_stress_point"], ms.solution, aux=aux,
+                         constants=ms.constants, quadrature_order=3)
+    aux = Aux(mesh, nq, nodal=ms.aux.nodal, cell=ms.aux.cell)
+    e_p = integrate(space, kernels["error_pressure"], ms.solution, aux=aux,
+                    constants=ms.constants, quadrature_order=3)
+    e_u = integrate(space, kernels["error_displacement_h1"], ms.solution, aux=aux,
+                    constants=ms.constants, quadrature_order=3)
+    return float(np.sqrt(e_pi)), float(np.sqrt(e_p)), float(np.sqrt(e_u))
+
+
+def run(output_dir, comm):
+    nref = options.get_int("mms_refinements", 4, minimum=2)
+    material = options.get_string("mech_material", "holzapfel_ogden")
+    h, epi, ep, eu, its, dofs, cells = [], [], [], [], [], [], []
+    formulation = None
+    for k in range(nref):
+        mesh = mesh_from_options(refinement=k)
+        ms, kernels, n = solve_level(mesh, material)
+        formulation = ms.formulation
+        e = errors(ms, kernels)
+        h.append(mesh.cell_diameter())
+        epi.append(e[0])
+        ep.append(e[1])
+        eu.append(e[2])
+        its.append(n / max(1, len(ms.newton_iterations)))
+        dofs.append(ms.solution.getSize())
+        cells.append(mesh.num_global_cells)
+        if comm.rank == 0:
+            print(f"[mms_ring] level {k}: h = {h[-1]:.4g}, cells {cells[-1]}, dofs {dofs[-1]}, "
+                  f"Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, |u|_H1 {e[2]:.3e}", flush=True)
+    summary = {
+        "experiment": "mms_ring", "material": material, "formulation": formulation,
+        "ranks": comm.size, "h": h, "cells": cells, "dofs": dofs,
+        "error_pi_l2": epi, "error_p_l2": ep, "error_u_h1": eu,
+        "rate_pi_l2": convergence_rate(h, epi), "rate_p_l2": convergence_rate(h, ep),
+        "rate_u_h1": convergence_rate(h, eu), "newton_its_mean": float(np.mean(its)),
+        "newton_its": its,
+        "boundary_conditions": "u = u_exact on inner/outer (paper: u.n only), exact "
+                               "traction on top/bottom",
+    }
+    write_summary(output_dir, summary, comm)
+    _write_fields(output_dir, ms)
+    if comm.rank == 0:
+        _plot(output_dir, summary)
+        print(f"[mms_ring] rates: Pi {summary['rate_pi_l2']:.2f}, p {summary['rate_p_l2']:.2f}, "
+              f"u {summary['rate_u_h1']:.2f}; mean Newton {summary['newton_its_mean']:.1f}")
+    return summary
+
+
+def _write_fields(output_dir, ms):
+    from plexem.io.xdmf import XDMFWriter
+
+    cf = ms.cell_fields()
+    with XDMFWriter(f"{output_dir}/mms_ring.xdmf", ms.mesh) as out:
+        out.write(0.0, {"displacement": ("vertex", ms.displacement()),
+                        "pressure": ("cell", ms.pressure()[:, None]),
+                        "stress": ("cell", cf["stress"]), "J": ("cell", cf["J"][:, None])})
+
+
+def _plot(output_dir, s):
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 4))
+    for key, lab in (("error_pi_l2", r"$\|\Pi-\Pi_h\|_{L^2}$"), ("error_p_l2", r"$\|p-p_h\|_{L^2}$"),
+                     ("error_u_h1", r"$\|u-u_h\|_{H^1}$")):
+        ax.loglog(s["dofs"], s[key], "o-", label=lab)
+    d = np.array(s["dofs"], dtype=float)
+    ax.loglog(d, s["error_u_h1"][0] * (d / d[0]) ** (-1 / 3), "k--", label="rate 1 in h")
+    ax.set_xlabel("degrees of freedom")
+    ax.set_ylabel("error")
+    ax.set_title(f"ring MMS, {s['material']}, {s['formulation']}")
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(f"{output_dir}/mms_ring_errors.png", dpi=120)

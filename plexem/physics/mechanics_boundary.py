@@ -1,0 +1,129 @@
+"""Boundary loads of the mechanics, pointwise (MODEL.md "Mechanics equations", boundary
+conditions; paper eq. (galerkin-u)).  Kernels of plexem.fem's boundary loops for the
+condensed mechanics space (components 0..2 displacement, 3 pressure), on reference faces
+with outward unit normal N:
+
+- follower pressure  P N = -p_N J F^-T N:   + int p_N cof(F) N . v dA.
+  Sign decision (MODEL.md): p_N > 0 pushes the surface along -N, so a positive cavity
+  pressure on the endocardium inflates the cavity (the paper writes +p_N).
+- Robin springs      P N = -eta J F^-T u:   + int eta cof(F) u . v dA, with eta constant or
+  linear in one coordinate, eta(x) = eta_a + (eta_b - eta_a) (x_axis - x_a)/(x_b - x_a)
+  (MODEL.md's eta(y) for the ventricle has eta_a = eta_max at y_a, eta_b = eta_min at y_b).
+- dead traction      P N = t:               - int t . v dA (t in the constants, reference).
+
+cof(F) = J F^-T, whose derivative is d cof_iA / dF_kL = (cof_iA cof_kL - cof_kA cof_iL) / J.
+"""
+
+import numba
+
+# Constants of the kernels.
+P_PRESSURE = 0
+R_ETA_A, R_ETA_B, R_AXIS, R_XA, R_XB = range(5)
+T_TRACTION = 0
+
+
+@numba.njit(cache=True, inline="always")
+def _cofactor(gu, cof):
+    """cof = cof(F) for F = I + gu[0:3]; returns J."""
+    f00, f01, f02 = 1.0 + gu[0, 0], gu[0, 1], gu[0, 2]
+    f10, f11, f12 = gu[1, 0], 1.0 + gu[1, 1], gu[1, 2]
+    f20, f21, f22 = gu[2, 0], gu[2, 1], 1.0 + gu[2, 2]
+    cof[0, 0] = f11 * f22 - f12 * f21
+    cof[0, 1] = f12 * f20 - f10 * f22
+    cof[0, 2] = f10 * f21 - f11 * f20
+    cof[1, 0] = f02 * f21 - f01 * f22
+    cof[1, 1] = f00 * f22 - f02 * f20
+    cof[1, 2] = f01 * f20 - f00 * f21
+    cof[2, 0] = f01 * f12 - f02 * f11
+    cof[2, 1] = f02 * f10 - f00 * f12
+    cof[2, 2] = f00 * f11 - f01 * f10
+    return f00 * cof[0, 0] + f01 * cof[0, 1] + f02 * cof[0, 2]
+
+
+@numba.njit(cache=True, inline="always")
+def _zero(f0, f1):
+    for c in range(f0.shape[0]):
+        f0[c] = 0.0
+        for d in range(3):
+            f1[c, d] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _zero_jacobian(g0, g1, g2, g3):
+    nc = g0.shape[0]
+    for c in range(nc):
+        for e in range(nc):
+            g0[c, e] = 0.0
+            for d in range(3):
+                g1[c, e, d] = 0.0
+                g2[c, e, d] = 0.0
+                for f in range(3):
+                    g3[c, e, d, f] = 0.0
+
+
+@numba.njit(cache=True, inline="always")
+def _cofactor_derivative_times(cof, J, w, g1, scale):
+    """g1[i, k, L] += scale * sum_A d cof_iA / dF_kL w_A."""
+    cw = (cof[0, 0] * w[0] + cof[0, 1] * w[1] + cof[0, 2] * w[2],
+          cof[1, 0] * w[0] + cof[1, 1] * w[1] + cof[1, 2] * w[2],
+          cof[2, 0] * w[0] + cof[2, 1] * w[1] + cof[2, 2] * w[2])
+    for i in range(3):
+        for kc in range(3):
+            for L in range(3):
+                g1[i, kc, L] += scale * (cw[i] * cof[kc, L] - cw[kc] * cof[i, L]) / J
+
+
+@numba.njit(cache=True)
+def follower_pressure_residual(u, gu, a, ga, x, n, k, f0, f1):
+    cof = gu[0:3, 0:3].copy()
+    _cofactor(gu, cof)
+    _zero(f0, f1)
+    pn = k[P_PRESSURE]
+    for i in range(3):
+        f0[i] = pn * (cof[i, 0] * n[0] + cof[i, 1] * n[1] + cof[i, 2] * n[2])
+
+
+@numba.njit(cache=True)
+def follower_pressure_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
+    cof = gu[0:3, 0:3].copy()
+    J = _cofactor(gu, cof)
+    _zero_jacobian(g0, g1, g2, g3)
+    _cofactor_derivative_times(cof, J, n, g1, k[P_PRESSURE])
+
+
+@numba.njit(cache=True, inline="always")
+def robin_eta(x, k):
+    axis = int(k[R_AXIS])
+    if axis < 0:
+        return k[R_ETA_A]
+    s = (x[axis] - k[R_XA]) / (k[R_XB] - k[R_XA])
+    return k[R_ETA_A] + (k[R_ETA_B] - k[R_ETA_A]) * s
+
+
+@numba.njit(cache=True)
+def robin_residual(u, gu, a, ga, x, n, k, f0, f1):
+    cof = gu[0:3, 0:3].copy()
+    _cofactor(gu, cof)
+    _zero(f0, f1)
+    eta = robin_eta(x, k)
+    for i in range(3):
+        f0[i] = eta * (cof[i, 0] * u[0] + cof[i, 1] * u[1] + cof[i, 2] * u[2])
+
+
+@numba.njit(cache=True)
+def robin_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
+    cof = gu[0:3, 0:3].copy()
+    J = _cofactor(gu, cof)
+    _zero_jacobian(g0, g1, g2, g3)
+    eta = robin_eta(x, k)
+    for i in range(3):
+        for kc in range(3):
+            g0[i, kc] = eta * cof[i, kc]
+    _cofactor_derivative_times(cof, J, u, g1, eta)
+
+
+@numba.njit(cache=True)
+def traction_residual(u, gu, a, ga, x, n, k, f0, f1):
+    _zero(f0, f1)
+    for i in range(3):
+        f0[i] = -k[T_TRACTION + i]

@@ -1,0 +1,480 @@
+"""Incompressible orthotropic active-strain mechanics: the paper's three-field method
+(Kirchhoff stress Pi in P0, displacement u in Q1, pressure p in P0; Pi eliminated cell by
+cell, plexem.fem.mixed) solved by SNES Newton under the options prefix (default ``mech_``).
+
+Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
+``-mech_fieldsplit_displacement_pc_type gamg``):
+  -mech_snes_linf_atol 1e-7     Newton stops when |F|_inf < atol (the paper's test)
+  -mech_load_steps 1            load steps (continuation: every load, the active strain and
+                                the Dirichlet values ramp linearly to their full value)
+  -mech_max_step_cuts 6         times a failed load step is halved before giving up
+  -mech_material holzapfel_ogden  or neo_hookean, guccione; parameters -ho_a, -ho_bf, ...,
+                                -neohookean_mu, -guccione_C, -guccione_bf, ...
+  -mech_active_model strain     the paper's active strain from xi; stress: an active stress
+                                T_a = -(-mech_active_stress_scale) xi along f0; none
+  -mech_formulation two_field    two_field (default): the Q1/P0 u-p method with
+                                Pi = G - p J I at every quadrature point; three_field: the
+                                paper's method (Pi in P0 symmetric tensors, condensed), whose
+                                Jacobian is singular at a stress-free state (hourglass modes,
+                                see plexem.fem.mixed), so Newton from rest needs luck
+
+Linear solves: when the PC is fieldsplit, the splits are named ``displacement`` and
+``pressure``, and the displacement split carries the rigid-body near-null space (from the
+coordinates of its dofs), which GAMG uses.  run/mech.opts has the documented default.
+
+Boundary conditions (``BoundaryCondition``): ``dirichlet`` (all or some components),
+``normal`` (u.n = g on a planar face normal to a coordinate axis: a component constraint),
+``traction`` (dead load, reference configuration), ``pressure`` (follower, MODEL.md sign)
+and ``robin`` (springs); any number, on labelled boundary parts.
+"""
+
+import ctypes
+
+import numpy as np
+
+from plexem.fem import mixed
+from plexem.fem.assembly import Aux, Form
+from plexem.fem.codegen import specialise
+from plexem.fem.reference import HEX_FACES
+from plexem.fem.space import DirichletBC, Field, FunctionSpace
+from plexem import options
+from plexem.petsc import _libpetsc_path, init
+from plexem.physics import hyperelasticity as he
+from plexem.physics import materials as material_registry
+from plexem.physics import mechanics_boundary as mb
+from plexem.physics.activation import ACTIVATION, I_GAMMA0, I_K0
+from plexem.solvers.nonlinear import NonlinearSolver, SolverDivergedError, _reason_name
+
+PETSc = init()
+
+BC_KINDS = ("dirichlet", "normal", "traction", "pressure", "robin")
+
+
+class MechanicsError(RuntimeError):
+    """Bad mechanics input (material, boundary condition), with a message naming it."""
+
+
+class BoundaryCondition:
+    """One boundary condition on the faces of ``label``.
+
+    kind       one of BC_KINDS
+    value      dirichlet: a 3-vector, or a function of (n x 3) coordinates -> (n x 3);
+               normal: the normal displacement g (a number);
+               traction: the traction 3-vector t (kPa; P N = t);
+               pressure: p_N (kPa), a number or a function of the time / load factor;
+               robin: eta (kPa/cm) for a constant spring
+    components dirichlet only: the constrained components (default all)
+    eta_linear robin only: (eta_a, eta_b, axis, x_a, x_b) for eta linear in x_axis
+    """
+
+    def __init__(self, kind, label, value=0.0, components=None, eta_linear=None, name=None):
+        if kind not in BC_KINDS:
+            raise MechanicsError(f"boundary condition '{name or label}': unknown type '{kind}' "
+                                 f"(known: {', '.join(BC_KINDS)})")
+        self.kind, self.label, self.value = kind, label, value
+        self.components = components
+        self.eta_linear = eta_linear
+        self.name = name or f"{kind}@{label}"
+
+
+def _face_normals(mesh, label):
+    """Outward unit normals (at the centre) of the faces of ``label`` on this rank."""
+    cells, lfaces = mesh.boundary_faces(label)
+    if len(cells) == 0:
+        return np.zeros((0, 3))
+    verts = mesh.cell_vertices[cells][np.arange(len(cells))[:, None], HEX_FACES[lfaces]]
+    x = mesh.coordinates[verts]  # nfaces x 4 x 3, counter-clockwise seen from outside
+    n = np.cross(x[:, 2] - x[:, 0], x[:, 3] - x[:, 1])
+    return n / np.linalg.norm(n, axis=1)[:, None]
+
+
+def _axis_of_plane(mesh, label):
+    """The coordinate axis a planar label is normal to (collective), or raise."""
+    n = _face_normals(mesh, label)
+    sums = mesh.comm.allreduce(np.abs(n).sum(axis=0) if len(n) else np.zeros(3))
+    axis = int(np.argmax(sums))
+    off = np.delete(np.abs(n), axis, axis=1) if len(n) else np.zeros((0, 2))
+    worst = mesh.comm.allreduce(float(off.max()) if off.size else 0.0, op=_max_op())
+    if worst > 1e-8:
+        raise MechanicsError(
+            f"normal-displacement condition on '{label}': the faces are not all normal to "
+            f"one coordinate axis (largest tangential normal component {worst:.2e}); u.n = g "
+            "is implemented on planar axis-aligned faces only (use dirichlet elsewhere)")
+    return axis
+
+
+def _max_op():
+    from mpi4py import MPI
+    return MPI.MAX
+
+
+class MechanicsSolver(NonlinearSolver):
+    """Quasi-static incompressible hyperelasticity on ``mesh``.
+
+    fibres     (ncells x 9) or (nverts x 9) local array of f0, s0, n0 (only f0, s0 are read;
+               n0 = f0 x s0), per cell or per vertex (interpolated, re-orthonormalised)
+    material   a name of plexem.physics.materials, ``material_values`` overriding defaults
+    active     'strain' (paper), 'stress' (T_a = -active_stress_scale * xi along f0), 'none'
+    activation_values  overrides of plexem.physics.activation.ACTIVATION (gamma0, K0)
+    loads      extra right-hand side: a function (load factor) -> global Vec (or None)
+               subtracted from the residual (manufactured solutions)
+    """
+
+    def __init__(self, mesh, fibres, bcs=(), material=None, material_values=None,
+                 active=None, active_stress_scale=None, activation_values=None,
+                 prefix="mech_", quadrature_order=2, loads=None, defaults=None,
+                 formulation=None):
+        self.mesh = mesh
+        self.formulation = formulation or options.get_string(
+            prefix + "formulation", "two_field", choices=tuple(mixed.TEMPLATES))
+        if self.formulation not in mixed.TEMPLATES:
+            raise MechanicsError(f"-{prefix}formulation: unknown '{self.formulation}' "
+                                 f"(known: {', '.join(mixed.TEMPLATES)})")
+        template = mixed.TEMPLATES[self.formulation]
+        # Arguments win over options; options over the laws' defaults.
+        material = material or options.get_string(prefix + "material", "holzapfel_ogden")
+        active = active or options.get_string(prefix + "active_model", "strain")
+        if active_stress_scale is None:
+            active_stress_scale = options.get_real(prefix + "active_stress_scale", 0.0)
+        if active not in ("strain", "stress", "none"):
+            raise MechanicsError(f"-{prefix}active_model: unknown '{active}' "
+                                 "(known: strain, stress, none)")
+        try:
+            self.material = material_registry.get(material)
+            pset = self.material.PARAMETERS
+            values = {n: options.get_real(pset.prefix + n, pset.defaults[n])
+                      for n in pset.names}
+            values.update(material_values or {})
+            prm = material_registry.parameter_array(self.material, values)
+        except (KeyError, ValueError) as err:
+            raise MechanicsError(f"-{prefix}material: {err.args[0]}") from None
+        act = ACTIVATION.array(ACTIVATION.values(activation_values))
+        consts = np.zeros(he.K_MATERIAL + len(prm))
+        consts[he.K_ACTIVE_STRAIN] = 1.0 if active == "strain" else 0.0
+        consts[he.K_GAMMA0] = act[I_GAMMA0]
+        consts[he.K_K0] = act[I_K0]
+        consts[he.K_ACTIVE_STRESS] = active_stress_scale if active == "stress" else 0.0
+        consts[he.K_MATERIAL:] = prm
+        self.stress_residual, self.stress_jacobian = specialise(
+            he.KERNEL_TEMPLATE, {"material_energy": self.material.energy},
+            ["stress_residual", "stress_jacobian"])
+        consts[he.K_P_REF] = self._reference_pressure(consts)
+        self.constants = consts
+        self.bcs = list(bcs)
+        self.load_factor = 1.0
+        self.loads = loads
+        self._check_fibres(fibres)
+        self._xi_full = np.zeros(mesh.num_vertices)
+        dirichlet = self._dirichlet_conditions()
+        self.space = FunctionSpace(mesh, [Field("displacement", "Q1", 3),
+                                          Field("pressure", "P0", 1)], bcs=dirichlet,
+                                   quadrature_order=quadrature_order, name="mechanics")
+        nq = self.space.quadrature.points.shape[0]
+        self._xi_aux = np.zeros((mesh.num_vertices, 1))
+        if self._fibres_nodal:
+            self.aux = Aux(mesh, nq, nodal=np.hstack([self._xi_aux, self.fibres]))
+        else:
+            self.aux = Aux(mesh, nq, nodal=self._xi_aux, cell=self.fibres)
+        self._boundary_constants = []
+        boundary = self._boundary_forms()
+        form = Form(self.space, self.stress_residual, self.stress_jacobian, boundary=boundary,
+                    constants=self.constants, aux=self.aux, template=template)
+        self.linf_atol = options.get_real(prefix + "snes_linf_atol", 1e-7, nonnegative=True)
+        self.load_steps = options.get_int(prefix + "load_steps", 1, minimum=1)
+        self.max_step_cuts = options.get_int(prefix + "max_step_cuts", 6, minimum=0)
+        base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_max_it": 50,
+                "ksp_type": "preonly", "pc_type": "lu",
+                "pc_factor_mat_solver_type": "mumps"}
+        base.update(defaults or {})
+        super().__init__(form, prefix, base)
+        self._inverted = False
+        if self.linf_atol > 0:
+            self.snes.setConvergenceTest(self._converged)
+        self._setup_fieldsplit()
+        self.solution = self.space.create_global_vec()
+        self.solution.zeroEntries()
+        self._last_good_factor = 0.0
+        self.newton_iterations = []
+        self.ksp_iterations = []
+        self._cellq = specialise(mixed.TEMPLATE, {"residual_kernel": self.stress_residual},
+                                 ["cell_quantities"])[0]
+
+    # -- set-up ---------------------------------------------------------------------------
+    def _reference_pressure(self, consts):
+        """p_ref with G(I) = p_ref I at rest (xi = 0), from the law itself."""
+        k = consts.copy()
+        k[he.K_P_REF] = 0.0
+        a = np.zeros(he.NAUX)
+        a[he.A_FRAME:he.A_FRAME + 9] = np.eye(3).ravel()
+        G = np.zeros((3, 3))
+        self.stress_residual(np.eye(3), a, np.zeros(3), k, G, np.zeros(mixed.WORK_SIZE))
+        if abs(G[0, 1]) + abs(G[0, 2]) + abs(G[1, 2]) > 1e-12 or np.ptp(np.diag(G)) > 1e-12:
+            raise MechanicsError(f"material '{self.material.NAME}': the rest state's stress is "
+                                 f"not spherical ({G.tolist()})")
+        return float(G[0, 0])
+
+    def _check_fibres(self, fibres):
+        mesh = self.mesh
+        fibres = np.ascontiguousarray(fibres, dtype=np.float64)
+        if fibres.ndim != 2 or fibres.shape[1] != 9 or \
+                fibres.shape[0] not in (mesh.num_cells, mesh.num_vertices):
+            raise MechanicsError(f"fibres must be (ncells x 9) = ({mesh.num_cells}, 9) or "
+                                 f"(nverts x 9) = ({mesh.num_vertices}, 9), got {fibres.shape}")
+        f, s = fibres[:, 0:3], fibres[:, 3:6]
+        nf, ns = np.linalg.norm(f, axis=1), np.linalg.norm(s, axis=1)
+        if (nf < 1e-12).any() or (ns < 1e-12).any() or \
+                (np.abs(np.einsum("ij,ij->i", f, s)) > 1e-6 * nf * ns).any():
+            raise MechanicsError("fibres: f0 and s0 must be nonzero and orthogonal everywhere")
+        self._fibres_nodal = fibres.shape[0] == mesh.num_vertices and \
+            mesh.num_vertices != mesh.num_cells
+        self.fibres = fibres
+
+    def _dirichlet_conditions(self):
+        out = []
+        self._dirichlet_base = []
+        for bc in self.bcs:
+            if bc.kind == "dirichlet":
+                comps = bc.components if bc.components is not None else (0, 1, 2)
+                base = bc.value
+                out.append(DirichletBC("displacement", bc.label, components=list(comps),
+                                       value=self._scaled(base, comps)))
+            elif bc.kind == "normal":
+                axis = _axis_of_plane(self.mesh, bc.label)
+                g = float(bc.value)
+                out.append(DirichletBC("displacement", bc.label, components=[axis],
+                                       value=self._scaled(g, None)))
+        return out
+
+    def _scaled(self, base, comps):
+        """A Dirichlet value function that follows the load factor."""
+        def value(x):
+            if callable(base):
+                v = np.asarray(base(x), dtype=float).reshape(len(x), -1)
+                if v.shape[1] == 3 and comps is not None:
+                    v = v[:, list(comps)]
+                return self.load_factor * v
+            v = np.broadcast_to(np.asarray(base, dtype=float), (3,)) if np.ndim(base) else \
+                np.full(3, float(base))
+            if comps is not None:
+                v = v[list(comps)]
+            return self.load_factor * np.tile(v[:len(v)], (len(x), 1))
+        return value
+
+    def _boundary_forms(self):
+        forms = []
+        for bc in self.bcs:
+            if bc.kind in ("dirichlet", "normal"):
+                continue
+            self.mesh.boundary_faces(bc.label)  # fails clearly on a missing/interior label
+            if bc.kind == "pressure":
+                k = np.zeros(1)
+                forms.append((bc.label, mb.follower_pressure_residual,
+                              mb.follower_pressure_jacobian, k))
+            elif bc.kind == "traction":
+                k = np.zeros(3)
+                forms.append((bc.label, mb.traction_residual, None, k))
+            else:
+                if bc.eta_linear is not None:
+                    k = np.array(bc.eta_linear, dtype=float)
+                    if k.shape != (5,) or k[4] == k[3]:
+                        raise MechanicsError(f"robin condition '{bc.name}': eta_linear must be "
+                                             "(eta_a, eta_b, axis, x_a, x_b) with x_a != x_b")
+                else:
+                    k = np.array([float(bc.value), 0.0, -1.0, 0.0, 1.0])
+                if min(k[0], k[1] if k[2] >= 0 else k[0]) < 0:
+                    raise MechanicsError(f"robin condition '{bc.name}': eta must be >= 0")
+                forms.append((bc.label, mb.robin_residual, mb.robin_jacobian, k))
+            self._boundary_constants.append((bc, k))
+        return forms
+
+    def _update_loads(self, t=None):
+        lam = self.load_factor
+        for bc, k in self._boundary_constants:
+            if bc.kind == "pressure":
+                v = bc.value(t if t is not None else lam) if callable(bc.value) else bc.value
+                k[0] = (1.0 if callable(bc.value) else lam) * float(v)
+            elif bc.kind == "traction":
+                k[:] = lam * np.broadcast_to(np.asarray(bc.value, dtype=float), (3,))
+        self._xi_aux[:, 0] = lam * self._xi_full
+        if self._fibres_nodal:
+            self.aux.nodal[:, 0] = self._xi_aux[:, 0]
+        self.space.update_dirichlet()
+
+    def _owned_field_marks(self):
+        """(component index, vertex coordinates) of each owned global dof; component 3 is
+        the pressure."""
+        s = self.space
+        mesh = self.mesh
+        lvec = s.create_local_vec()
+        gvec = s.create_global_vec()
+        arr = lvec.getArray()
+        off_u = s.field_offsets(0)
+        off_p = s.field_offsets(1)
+        out = []
+        for what in range(4):
+            arr[:] = 0.0
+            if what == 0:
+                arr[off_u[:, None] + np.arange(3)] = np.arange(3)[None, :]
+                arr[off_p] = 3
+            else:
+                arr[off_u[:, None] + np.arange(3)] = mesh.coordinates[:, what - 1][:, None]
+            s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
+            out.append(gvec.getArray(readonly=True).copy())
+        return out[0].round().astype(int), np.stack(out[1:], axis=1)
+
+    def _setup_fieldsplit(self):
+        pc = self.snes.getKSP().getPC()
+        comp, x = self._owned_field_marks()
+        rstart = self.residual_vec.getOwnershipRange()[0]
+        comm = self.space.dm.comm
+        iu = np.flatnonzero(comp < 3).astype(PETSc.IntType) + rstart
+        ip = np.flatnonzero(comp == 3).astype(PETSc.IntType) + rstart
+        self.is_displacement = PETSc.IS().createGeneral(iu, comm=comm)
+        self.is_pressure = PETSc.IS().createGeneral(ip, comm=comm)
+        # Rigid-body modes of the displacement dofs: 3 translations, 3 rotations.
+        cu, xu = comp[comp < 3], x[comp < 3]
+        modes = [(cu == d).astype(float) for d in range(3)]
+        for (i, j) in ((0, 1), (1, 2), (2, 0)):  # rotation in the (i, j) plane
+            m = np.zeros(len(cu))
+            m[cu == i] = -xu[cu == i, j]
+            m[cu == j] = xu[cu == j, i]
+            modes.append(m)
+        vecs = []
+        for m in modes:  # Gram-Schmidt, globally
+            for v in vecs:
+                m = m - comm.tompi4py().allreduce(float(m @ v)) * v
+            m = m / np.sqrt(comm.tompi4py().allreduce(float(m @ m)))
+            vecs.append(m)
+        self._nullspace_vecs = []
+        for m in vecs:
+            v = PETSc.Vec().createMPI((len(m), PETSc.DECIDE), comm=comm)
+            v.getArray()[:] = m
+            self._nullspace_vecs.append(v)
+        self.near_nullspace = PETSc.NullSpace().create(vectors=self._nullspace_vecs, comm=comm)
+        self.is_displacement.compose("nearnullspace", self.near_nullspace)
+        if pc.getType() == PETSc.PC.Type.FIELDSPLIT:
+            pc.setFieldSplitIS(("displacement", self.is_displacement),
+                               ("pressure", self.is_pressure))
+
+    # -- callbacks ------------------------------------------------------------------------
+    def _residual(self, snes, x, f):
+        self.form.assemble_residual(x, f)
+        jmin = self.mesh.comm.allreduce(float(self.form.cell_status), op=_max_op_min())
+        self._jmin = jmin
+        if not jmin > 0.0:
+            # An inverted element: tell SNES the state is outside the domain (the line
+            # search backtracks, or the step is cut).
+            self._inverted = True
+            lib = ctypes.CDLL(_libpetsc_path())
+            lib.SNESSetFunctionDomainError(ctypes.c_void_p(snes.handle))
+            return
+        if self.loads is not None:
+            load = self.loads(self.load_factor)
+            if load is not None:
+                f.axpy(-1.0, load)
+
+    def _converged(self, snes, it, norms):
+        fnorm = snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)
+        if not np.isfinite(fnorm):
+            return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+        if fnorm < self.linf_atol:
+            return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
+        if it >= snes.getTolerances()[3]:
+            return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
+        return PETSc.SNES.ConvergedReason.ITERATING
+
+    # -- state ----------------------------------------------------------------------------
+    def set_activation(self, xi):
+        """Nodal xi (local vertex array) driving the active strain / stress."""
+        xi = np.asarray(xi, dtype=float).reshape(-1)
+        if xi.shape != (self.mesh.num_vertices,):
+            raise MechanicsError(f"xi must have one value per local vertex "
+                                 f"({self.mesh.num_vertices}), got {xi.shape}")
+        self._xi_full[:] = xi
+
+    def solve(self, t=None, where=""):
+        """Solve for the full loads, in ``-mech_load_steps`` steps from the last solution,
+        halving a step that fails (Newton divergence or an inverted element) up to
+        ``-mech_max_step_cuts`` times; raises SolverDivergedError naming step, factor and
+        residual history.  Returns the total Newton iterations."""
+        steps = self.load_steps
+        start = self._last_good_factor if self._last_good_factor < 1.0 else 0.0
+        if start == 0.0 and steps == 1:
+            targets = [1.0]
+        else:
+            targets = list(np.linspace(start, 1.0, steps + 1)[1:]) if start < 1.0 else [1.0]
+        total = 0
+        lam_prev = start if start < 1.0 else 0.0
+        good = self.solution.copy()
+        self.newton_iterations = []
+        self.ksp_iterations = []
+        queue = list(targets)
+        cuts = 0
+        while queue:
+            lam = queue[0]
+            self.load_factor = lam
+            self._update_loads(t)
+            self._inverted = False
+            try:
+                its = super().solve(self.solution, where)
+                self.newton_iterations.append(its)
+                self.ksp_iterations.append(self.snes.getLinearSolveIterations())
+                total += its
+                queue.pop(0)
+                good = self.solution.copy()
+                lam_prev = lam
+                cuts = 0
+            except SolverDivergedError as err:
+                cuts += 1
+                good.copy(self.solution)
+                if cuts > self.max_step_cuts:
+                    why = " (an element inverted)" if self._inverted else ""
+                    self.load_factor = lam_prev
+                    self._update_loads(t)
+                    raise SolverDivergedError(
+                        f"{self.prefix}: load step to factor {lam:.6g} failed{why} after "
+                        f"{self.max_step_cuts} step cuts (last converged factor "
+                        f"{lam_prev:.6g}; that state is kept): {err}") from None
+                queue.insert(0, 0.5 * (lam_prev + lam))
+        self._last_good_factor = 1.0
+        return total
+
+    # -- outputs --------------------------------------------------------------------------
+    def local_solution(self):
+        return self.form.local_solution(self.solution)
+
+    def cell_fields(self):
+        """Per local cell: Kirchhoff stress Pi (ncells x 9), mean J, mean F (x 9), the fibre
+        stretch sqrt(I4f) = |F f0| (with the cell's mean F and f0)."""
+        uarr = self.local_solution()
+        out = np.zeros((self.mesh.num_cells, mixed.NOUT))
+        self._cellq(*self.form._cell_args(uarr), out)
+        F = out[:, mixed.OUT_F:mixed.OUT_F + 9].reshape(-1, 3, 3)
+        if self._fibres_nodal:
+            f0 = self.fibres[self.mesh.cell_vertices][:, :, 0:3].mean(axis=1)
+        else:
+            f0 = self.fibres[:, 0:3]
+        f0 = f0 / np.linalg.norm(f0, axis=1)[:, None]
+        stretch = np.linalg.norm(np.einsum("cij,cj->ci", F, f0), axis=1)
+        return {"stress": out[:, mixed.OUT_PI:mixed.OUT_PI + 9], "J": out[:, mixed.OUT_J],
+                "F": out[:, mixed.OUT_F:mixed.OUT_F + 9], "fibre_stretch": stretch}
+
+    def displacement(self):
+        """Nodal displacement (nverts x 3, local) of the current solution."""
+        lvec = self.space.create_local_vec()
+        self.space.global_to_local(self.solution, lvec)
+        return self.space.field_array(lvec, "displacement")
+
+    def pressure(self):
+        lvec = self.space.create_local_vec()
+        self.space.global_to_local(self.solution, lvec)
+        return self.space.field_array(lvec, "pressure")[:, 0]
+
+
+def _max_op_min():
+    from mpi4py import MPI
+    return MPI.MIN
+
+
+__all__ = ["BoundaryCondition", "MechanicsSolver", "MechanicsError", "SolverDivergedError",
+           "_reason_name"]

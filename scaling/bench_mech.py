@@ -1,0 +1,116 @@
+"""Mechanics benchmark (issue 4): active contraction of a unit cube, 1 or P ranks.
+
+    python scaling/bench_mech.py -options_file run/mech.opts -n 16 -output_dir DIR \
+        [-sizes 8,16,32] [-xi -0.1]
+    mpirun -n 2 python scaling/bench_mech.py -options_file run/mech.opts -n 16 -output_dir DIR
+
+The cube [0,1]^3 with n^3 hexahedra, u.n = 0 on x = 0, y = 0, z = 0, f0 = x, s0 = y, a
+uniform xi (-0.1) applied from rest, Holzapfel-Ogden, the solver of run/mech.opts (or any
+-mech_* options given).  For each size (``-sizes``, default n only): Newton iterations
+(load steps included), Krylov iterations per Newton iteration, seconds per Newton
+iteration, the residual and Jacobian assembly seconds per Newton iteration, peak memory;
+the Krylov growth factor between successive sizes is reported as
+``ksp_growth_per_halving`` (ratio of ksp_per_newton, scaled to a halving of h).
+Writes DIR/bench.json and prints a table.  A benchmark, not a test.
+"""
+
+import json
+import os
+import resource
+import sys
+import time
+
+import numpy as np
+
+from plexem.petsc import init
+
+PETSc = init(sys.argv)
+
+from plexem import options  # noqa: E402
+from plexem.mesh.build import create_box  # noqa: E402
+from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver  # noqa: E402
+
+
+def case(n, xi):
+    comm = PETSc.COMM_WORLD.tompi4py()
+    t0 = time.perf_counter()
+    mesh = create_box((n, n, n), (0, 0, 0), (1, 1, 1))
+    fibres = np.tile(np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1], (mesh.num_cells, 1))
+    bcs = [BoundaryCondition("normal", lab) for lab in ("xmin", "ymin", "zmin")]
+    ms = MechanicsSolver(mesh, fibres, bcs, material="holzapfel_ogden")
+    ms.set_activation(np.full(mesh.num_vertices, xi))
+    setup = time.perf_counter() - t0
+    timers = {"residual": 0.0, "jacobian": 0.0}
+    res0, jac0 = ms._residual, ms._jacobian
+
+    def residual(snes, x, f):
+        t = time.perf_counter()
+        res0(snes, x, f)
+        timers["residual"] += time.perf_counter() - t
+
+    def jacobian(snes, x, J, P):
+        t = time.perf_counter()
+        jac0(snes, x, J, P)
+        timers["jacobian"] += time.perf_counter() - t
+
+    ms.snes.setFunction(residual, ms.residual_vec)
+    ms.snes.setJacobian(jacobian, ms.matrix, ms.matrix)
+    comm.Barrier()
+    t0 = time.perf_counter()
+    newton = ms.solve()
+    comm.Barrier()
+    solve = time.perf_counter() - t0
+    ksp = int(sum(ms.ksp_iterations))
+    fields = ms.cell_fields()
+    jdev = comm.allreduce(float(np.abs(fields["J"] - 1).max()) if mesh.num_cells else 0.0,
+                          op=_max())
+    peak = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                          op=_max())
+    return {
+        "n": n, "cells": mesh.num_global_cells, "displacement_nodes": mesh.num_global_vertices,
+        "dofs": ms.solution.getSize(), "setup_s": setup, "solve_s": solve,
+        "newton_iterations": newton, "load_steps": len(ms.newton_iterations),
+        "ksp_iterations": ksp, "ksp_per_newton": ksp / max(newton, 1),
+        "seconds_per_newton": solve / max(newton, 1),
+        "assembly_seconds_per_newton": (timers["residual"] + timers["jacobian"]) / max(newton, 1),
+        "residual_seconds_total": timers["residual"], "jacobian_seconds_total": timers["jacobian"],
+        "max_abs_J_minus_1": jdev, "peak_rss_mb": peak, "formulation": ms.formulation,
+    }
+
+
+def _max():
+    from mpi4py import MPI
+    return MPI.MAX
+
+
+def main():
+    n = options.get_int("n", 16, minimum=2)
+    sizes = options.get_int_list("sizes", [n], minimum=2)
+    xi = options.get_real("xi", -0.1)
+    out = options.get_string("output_dir", "output/bench_mech")
+    comm = PETSc.COMM_WORLD.tompi4py()
+    results = [case(s, xi) for s in sizes]
+    for a, b in zip(results, results[1:]):
+        ratio = b["ksp_per_newton"] / max(a["ksp_per_newton"], 1e-300)
+        b["ksp_growth_per_halving"] = ratio ** (np.log(2) / np.log(b["n"] / a["n"]))
+    summary = dict(results[0])
+    summary.update({"ranks": comm.size, "cases": results,
+                    "target_seconds_per_newton_16": 0.3, "reference_newton_iterations": 21})
+    options.check_unused()
+    if comm.rank == 0:
+        os.makedirs(out, exist_ok=True)
+        with open(os.path.join(out, "bench.json"), "w") as fh:
+            json.dump(summary, fh, indent=2)
+        print(f"{'n':>4} {'cells':>8} {'dofs':>9} {'newton':>6} {'ksp/N':>7} {'s/N':>8} "
+              f"{'asm s/N':>8} {'growth':>7} {'MB':>7}")
+        for r in results:
+            print(f"{r['n']:>4} {r['cells']:>8} {r['dofs']:>9} {r['newton_iterations']:>6} "
+                  f"{r['ksp_per_newton']:>7.1f} {r['seconds_per_newton']:>8.3f} "
+                  f"{r['assembly_seconds_per_newton']:>8.3f} "
+                  f"{r.get('ksp_growth_per_halving', float('nan')):>7.2f} "
+                  f"{r['peak_rss_mb']:>7.0f}")
+        print(f"written {os.path.join(out, 'bench.json')}")
+
+
+if __name__ == "__main__":
+    main()
