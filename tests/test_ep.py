@@ -93,6 +93,33 @@ def test_fast_diffusion_residual_equals_the_generic_form(per_point):
 
 
 @pytest.mark.parallel
+def test_compiled_jacobian_equals_the_generic_assembly():
+    """shift M + K0 + the compiled v-dependent part, written straight into the CSR values
+    (ghost rows through MatSetValuesLocal), equals the generic assembly of the monodomain
+    Jacobian kernel; so does the (v, n, xi) matrix built from it."""
+    mesh = _slab()
+    diffusion = DIFFUSION.values({"d0": 1.5, "d1": 0.4, "d2": 0.3})
+    fibres = np.tile([0.6, 0.8, 0.0], (mesh.num_cells, 1))
+    mats = {}
+    for kind in ("compiled", "generic"):
+        with petsc_options(ep_jacobian_assembly=kind):
+            ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), diffusion=diffusion,
+                          fibres=fibres, deformation=_deformation(mesh))
+        ep.set_state(*_smooth_state(mesh))
+        for _ in range(2):  # the second assembly reuses the pattern and positions
+            ep._ijacobian(ep.ts, 0.0, ep.state, None, 33.0, ep.jacobian, ep.jacobian)
+        mats[kind] = ep.jacobian
+    x = mats["generic"].createVecRight()
+    x.setRandom()
+    yc, yg = x.duplicate(), x.duplicate()
+    mats["compiled"].mult(x, yc)
+    mats["generic"].mult(x, yg)
+    scale = yg.norm(3)
+    yg.axpy(-1.0, yc)
+    assert scale > 0 and yg.norm(3) < 1e-12 * scale
+
+
+@pytest.mark.parallel
 def test_zero_flux_diffusion_conserves_the_integral_of_v():
     mesh = _slab()
     with petsc_options(**TIGHT):

@@ -52,10 +52,9 @@ from plexem.fem.assembly import Aux, Form
 from plexem.fem.space import Field, FunctionSpace
 from plexem.fem.standard import mass_first_jacobian, unit_source_first
 from plexem.mesh._bulk import range_offsets
-from plexem.petsc import init, register_imex_euler
-from plexem.physics import monodomain
+from plexem.petsc import CSRArrays, aij_blocks, init, register_imex_euler
+from plexem.physics import activation, karma, monodomain
 from plexem.physics.activation import ACTIVATION
-from plexem.physics.cell_model import cell_rhs_nodes
 from plexem.physics.diffusion import DIFFUSION, I_D1, I_D2, pullback
 from plexem.physics.diffusion import constants as diffusion_constants
 from plexem.physics.karma import KARMA
@@ -104,11 +103,14 @@ def _point_tensors(invj, wdet, F, per_point, out):
                 out[c, q, k] = w * (T[i, 0] * g[j, 0] + T[i, 1] * g[j, 1] + T[i, 2] * g[j, 2])
 
 
-@numba.njit(cache=True)
-def _nonlinear_residual(cell_dofs, phi, dphi, ptens, d1, d2, vloc, rloc):
-    """rloc += int (d1 v + d2 v^2) (J C^-1 grad v) . grad w over every cell (Q1, scalar)."""
+@numba.njit(cache=True, fastmath=True)
+def _nonlinear_residual(cell_dofs, tab, ptens, d1, d2, vloc, rloc):
+    """rloc += int (d1 v + d2 v^2) (J C^-1 grad v) . grad w over every cell (Q1, scalar).
+
+    tab[q] = (phi, dphi/dxi_0, dphi/dxi_1, dphi/dxi_2) at Gauss point q (4 x 8); ptens: the
+    per-point tensors of _point_tensors."""
     nc = cell_dofs.shape[0]
-    nq = phi.shape[0]
+    nq = tab.shape[0]
     ve = np.empty(8)
     re = np.empty(8)
     for c in range(nc):
@@ -116,24 +118,147 @@ def _nonlinear_residual(cell_dofs, phi, dphi, ptens, d1, d2, vloc, rloc):
             ve[i] = vloc[cell_dofs[c, i]]
             re[i] = 0.0
         for q in range(nq):
+            t = tab[q]
             vq = 0.0
             g0 = 0.0
             g1 = 0.0
             g2 = 0.0
             for i in range(8):
-                vq += phi[q, i] * ve[i]
-                g0 += dphi[q, i, 0] * ve[i]
-                g1 += dphi[q, i, 1] * ve[i]
-                g2 += dphi[q, i, 2] * ve[i]
+                vq += t[0, i] * ve[i]
+                g0 += t[1, i] * ve[i]
+                g1 += t[2, i] * ve[i]
+                g2 += t[3, i] * ve[i]
             a = (d1 + d2 * vq) * vq
-            p = ptens[c, q]
-            s0 = a * (p[0] * g0 + p[3] * g1 + p[4] * g2)
-            s1 = a * (p[3] * g0 + p[1] * g1 + p[5] * g2)
-            s2 = a * (p[4] * g0 + p[5] * g1 + p[2] * g2)
+            s0 = a * (ptens[c, q, 0] * g0 + ptens[c, q, 3] * g1 + ptens[c, q, 4] * g2)
+            s1 = a * (ptens[c, q, 3] * g0 + ptens[c, q, 1] * g1 + ptens[c, q, 5] * g2)
+            s2 = a * (ptens[c, q, 4] * g0 + ptens[c, q, 5] * g1 + ptens[c, q, 2] * g2)
             for i in range(8):
-                re[i] += dphi[q, i, 0] * s0 + dphi[q, i, 1] * s1 + dphi[q, i, 2] * s2
+                re[i] += t[1, i] * s0 + t[2, i] * s1 + t[3, i] * s2
         for i in range(8):
             rloc[cell_dofs[c, i]] += re[i]
+
+
+_MISSING = -(2 ** 62)
+
+
+@numba.njit(cache=True)
+def _cell_positions(cell_dofs, rowl, cold, colo, iad, jad, iao, jao):
+    """pos[c, i, j]: where entry (i, j) of cell c's element matrix goes: k >= 0 the value
+    index in the diagonal block, -(k + 2) the value index in the off-diagonal block, -1 a row
+    owned by another rank; _MISSING if the entry is missing from the pattern."""
+    nc = cell_dofs.shape[0]
+    pos = np.empty((nc, 8, 8), dtype=np.int64)
+    for c in range(nc):
+        for i in range(8):
+            r = rowl[cell_dofs[c, i]]
+            for j in range(8):
+                lj = cell_dofs[c, j]
+                if r < 0:
+                    pos[c, i, j] = -1
+                    continue
+                found = _MISSING
+                if cold[lj] >= 0:
+                    col = cold[lj]
+                    lo, hi = iad[r], iad[r + 1]
+                    while lo < hi:
+                        mid = (lo + hi) // 2
+                        if jad[mid] < col:
+                            lo = mid + 1
+                        else:
+                            hi = mid
+                    if lo < iad[r + 1] and jad[lo] == col:
+                        found = lo
+                elif colo[lj] >= 0:  # (compressed columns of Ao need not be sorted)
+                    col = colo[lj]
+                    for k in range(iao[r], iao[r + 1]):
+                        if jao[k] == col:
+                            found = -(k + 2)
+                            break
+                pos[c, i, j] = found
+    return pos
+
+
+@numba.njit(cache=True, fastmath=True)
+def _nonlinear_jacobian(cell_dofs, tab, ptens, d1, d2, vloc, pos, ad, ao, ghost_cells,
+                        ghost_vals):
+    """Adds the Jacobian of _nonlinear_residual, int a(v) P grad phi_j . grad phi_i +
+    a'(v) phi_j P grad v . grad phi_i with a = d1 v + d2 v^2, into the CSR values ad / ao
+    at pos; element matrices of ghost_cells (cells with rows owned elsewhere) also go to
+    ghost_vals (len(ghost_cells) x 8 x 8) for MatSetValuesLocal."""
+    nc = cell_dofs.shape[0]
+    nq = tab.shape[0]
+    ve = np.empty(8)
+    ke = np.empty((8, 8))
+    pg = np.empty((8, 3))
+    gk = 0
+    for c in range(nc):
+        for i in range(8):
+            ve[i] = vloc[cell_dofs[c, i]]
+            for j in range(8):
+                ke[i, j] = 0.0
+        for q in range(nq):
+            t = tab[q]
+            vq = 0.0
+            g0 = 0.0
+            g1 = 0.0
+            g2 = 0.0
+            for i in range(8):
+                vq += t[0, i] * ve[i]
+                g0 += t[1, i] * ve[i]
+                g1 += t[2, i] * ve[i]
+                g2 += t[3, i] * ve[i]
+            a = (d1 + d2 * vq) * vq
+            da = d1 + 2.0 * d2 * vq
+            p0, p1, p2 = ptens[c, q, 0], ptens[c, q, 1], ptens[c, q, 2]
+            p3, p4, p5 = ptens[c, q, 3], ptens[c, q, 4], ptens[c, q, 5]
+            s0 = da * (p0 * g0 + p3 * g1 + p4 * g2)
+            s1 = da * (p3 * g0 + p1 * g1 + p5 * g2)
+            s2 = da * (p4 * g0 + p5 * g1 + p2 * g2)
+            for j in range(8):
+                pg[j, 0] = a * (p0 * t[1, j] + p3 * t[2, j] + p4 * t[3, j])
+                pg[j, 1] = a * (p3 * t[1, j] + p1 * t[2, j] + p5 * t[3, j])
+                pg[j, 2] = a * (p4 * t[1, j] + p5 * t[2, j] + p2 * t[3, j])
+            for i in range(8):
+                b0, b1, b2 = t[1, i], t[2, i], t[3, i]
+                gi = b0 * s0 + b1 * s1 + b2 * s2
+                for j in range(8):
+                    ke[i, j] += b0 * pg[j, 0] + b1 * pg[j, 1] + b2 * pg[j, 2] + gi * t[0, j]
+        ghost = False
+        for i in range(8):
+            for j in range(8):
+                k = pos[c, i, j]
+                if k >= 0:
+                    ad[k] += ke[i, j]
+                elif k == -1:
+                    ghost = True
+                else:
+                    ao[-k - 2] += ke[i, j]
+        if ghost:
+            for i in range(8):
+                r = pos[c, i, 0]
+                for j in range(8):
+                    ghost_vals[gk, i, j] = ke[i, j] if r == -1 else 0.0
+            gk += 1
+
+
+@numba.njit(cache=True)
+def _thermal_rates(temperature, kk, ka, out):
+    """out[i] = (1/tau_v, 1/tau_n, 1/tau_xi) at the nodes' temperatures."""
+    for i in range(temperature.shape[0]):
+        out[i, 0] = 1.0 / karma.tau_v(temperature[i], kk)
+        out[i, 1] = 1.0 / karma.tau_n(temperature[i], kk)
+        out[i, 2] = 1.0 / activation.tau_xi(temperature[i], ka)
+
+
+@numba.njit(cache=True)
+def _nodal_reactions(state, rates, kk, ka, out):
+    """plexem.physics.cell_model.cell_rhs at every node, with the thermal factors (which
+    depend on the fixed temperature only) computed once by _thermal_rates."""
+    for i in range(state.shape[0]):
+        v, n, xi = state[i, 0], state[i, 1], state[i, 2]
+        out[i, 0] = karma.reaction(v, n, kk) * rates[i, 0]
+        out[i, 1] = karma.recovery(v, n, kk) * rates[i, 1]
+        out[i, 2] = activation.shortening_rate(xi, n, ka) * rates[i, 2]
 
 
 class EPSolver:
@@ -162,6 +287,8 @@ class EPSolver:
         self.mass_mode = options.get_string(prefix + "mass", "consistent",
                                             choices=("consistent", "lumped"))
         self.linf_atol = options.get_real(prefix + "snes_linf_atol", 1e-7, nonnegative=True)
+        self.jacobian_assembly = options.get_string(prefix + "jacobian_assembly", "compiled",
+                                                    choices=("compiled", "generic"))
         self._build_aux(fibres, deformation)
         # The exact v-block Jacobian (generic compiled assembly of the monodomain kernels).
         self.form = Form(self.vspace, monodomain.residual, monodomain.jacobian,
@@ -172,6 +299,8 @@ class EPSolver:
             raise ValueError("temperature must be a finite value per local vertex")
         self.temperature = temperature
         self.temperature_owned = np.ascontiguousarray(temperature[self.owned_vertices])
+        self._rates = np.empty((len(self.owned_vertices), 3))
+        _thermal_rates(self.temperature_owned, self.karma, self.activation, self._rates)
         self.pulses = list(pulses)
         self.pulse_masks = [np.ascontiguousarray(p.mask(mesh)[self.owned_vertices])
                             for p in self.pulses]
@@ -229,6 +358,8 @@ class EPSolver:
         else:
             self.aux.cell[:, -9:] = F.reshape(-1, 9)
         self._build_stiffness()
+        if getattr(self, "_pos", None) is not None:
+            self._refresh_base()
         self._kv_memo = np.zeros(0)
         self._jacobian_dt = -1.0  # a lagged Jacobian is rebuilt by the next run()
 
@@ -253,6 +384,18 @@ class EPSolver:
         self._vertex_base = range_offsets(self.space.section, mesh.vstart,
                                           mesh.vend).astype(np.int64)
 
+    def _vmatrix(self):
+        """A new matrix on the v space: a copy of the pattern of the first one (whose
+        DMCreateMatrix preallocation is the expensive part of the set-up)."""
+        first = getattr(self, "_first_vmatrix", None)
+        if first is None or not first.assembled:
+            mat = self.vspace.create_matrix()
+            self._first_vmatrix = mat
+            return mat
+        mat = first.duplicate(copy=False)
+        mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        return mat
+
     def _build_mass(self):
         vs = self.vspace
         zero = vs.create_global_vec()
@@ -264,7 +407,7 @@ class EPSolver:
         self.inv_lumped_mass.reciprocal()
         self.mass = None
         if self.mass_mode == "consistent":
-            self.mass = vs.create_matrix()
+            self.mass = self._vmatrix()
             Form(vs, None, mass_first_jacobian).assemble_jacobian(zero, self.mass)
         zero.destroy()
 
@@ -278,7 +421,7 @@ class EPSolver:
         zero = vs.create_global_vec()
         zero.zeroEntries()
         if getattr(self, "stiffness", None) is None:
-            self.stiffness = vs.create_matrix()
+            self.stiffness = self._vmatrix()
         Form(vs, monodomain.residual, monodomain.jacobian, constants=k,
              aux=self.aux).assemble_jacobian(zero, self.stiffness)
         zero.destroy()
@@ -288,12 +431,15 @@ class EPSolver:
                 F = self.aux.point
             else:
                 F = np.ascontiguousarray(self.aux.cell[:, None, -9:])
+            q = self.form.quadrature
+            self._tab = np.ascontiguousarray(np.concatenate(
+                [q.phi[:, None, :], q.dphi.transpose(0, 2, 1)], axis=1))
             self._ptens = np.empty(g.wdet.shape + (6,))
             _point_tensors(g.invj, g.wdet, F, self._deformation_per_point, self._ptens)
 
     def _build_jacobian(self):
         """The v-block Jacobian (scalar AIJ) and the (v, n, xi) AIJ with its exact pattern."""
-        self.jv = self.vspace.create_matrix()
+        self.jv = self._vmatrix()
         u = self.vspace.create_global_vec()
         u.zeroEntries()
         self.form.constants[monodomain.SHIFT] = 1.0
@@ -389,8 +535,7 @@ class EPSolver:
             vs = self.vspace
             vs.global_to_local(v, self._vloc)
             self._rloc.zeroEntries()
-            q = self.form.quadrature
-            _nonlinear_residual(vs.cell_dofs, q.phi, q.dphi, self._ptens,
+            _nonlinear_residual(vs.cell_dofs, self._tab, self._ptens,
                                 self.constants[I_D1], self.constants[I_D2],
                                 self._vloc.getArray(readonly=True), self._rloc.getArray())
             vs.local_to_global(self._rloc, self._rv, add=True)
@@ -431,7 +576,9 @@ class EPSolver:
         k = self.form.constants
         k[monodomain.SHIFT] = shift
         self._v.getArray()[:] = u.getArray(readonly=True).reshape(-1, 3)[:, 0]
-        if self.mass_mode == "consistent":
+        if self.mass_mode == "consistent" and self.jacobian_assembly == "compiled":
+            self._assemble_jv_compiled(shift)
+        elif self.mass_mode == "consistent":
             k[monodomain.MASS] = 1.0
             self.form.assemble_jacobian(self._v, self.jv)
         else:
@@ -440,13 +587,135 @@ class EPSolver:
             self.form.assemble_jacobian(self._v, self.jv, diagonal=(
                 rows, shift * self.lumped_mass.getArray(readonly=True)))
             self.jv.diagonalScale(L=self.inv_lumped_mass)
-        _, _, av = self.jv.getValuesCSR()
-        self._av3[self._vpos] = av
-        self._av3[self._npos] = shift
-        self._av3[self._xipos] = shift
-        mat.setValuesCSR(self._ai3, self._aj3, self._av3)
-        mat.assemble()
+        self._expand(shift, mat)
         self._jacobian_dt = 1.0 / shift
+
+    # -- the compiled Jacobian: shift M + K0 + the v-dependent part, straight into the CSR ---
+    def _blocks(self, mat):
+        ad, ao, garray = aij_blocks(mat)
+        return ad, ao, np.array(garray)
+
+    def _setup_compiled_jacobian(self):
+        """Positions of every element entry in the CSR blocks of J_v (which M, K0 and J_v
+        share: J_v and K0 are duplicates of M's pattern) and the cells with ghost rows."""
+        jv = self.jv
+        ad, ao, garray = self._blocks(jv)
+        for other in (self.mass, self.stiffness):
+            oad, oao, og = self._blocks(other)
+            with CSRArrays(ad) as (i1, j1, _), CSRArrays(oad) as (i2, j2, _):
+                assert np.array_equal(i1, i2) and np.array_equal(j1, j2), "patterns differ"
+            assert np.array_equal(garray, og), "patterns differ"
+        lg = np.asarray(jv.getLGMap()[0].getIndices(), dtype=np.int64)
+        rstart, rend = jv.getOwnershipRange()
+        owned = (lg >= rstart) & (lg < rend)
+        rowl = np.where(owned, lg - rstart, -1)
+        cold = np.where(owned, lg - rstart, -1)
+        colo = np.full(len(lg), -1, dtype=np.int64)
+        if len(garray):
+            at = np.searchsorted(garray, lg)
+            hit = at < len(garray)
+            hit[hit] = garray[at[hit]] == lg[hit]
+            hit &= ~owned
+            colo[hit] = at[hit]
+        empty = np.zeros(1, dtype=PETSc.IntType)
+        with CSRArrays(ad) as (iad, jad, _):
+            if ao is not None:
+                with CSRArrays(ao) as (iao, jao, _):
+                    pos = _cell_positions(self.vspace.cell_dofs, rowl, cold, colo, iad, jad,
+                                          iao, jao)
+            else:
+                pos = _cell_positions(self.vspace.cell_dofs, rowl, cold, colo, iad, jad,
+                                      empty, empty)
+        assert not (pos == _MISSING).any(), "an element entry is missing from the J_v pattern"
+        self._pos = pos
+        self._ghost_cells = np.flatnonzero((pos == -1).any(axis=(1, 2)))
+        self._ghost_vals = np.zeros((len(self._ghost_cells), 8, 8))
+        self._refresh_base()
+
+    def _refresh_base(self):
+        """Copies of the CSR values of M and K0 (after K0 changed)."""
+        base = []
+        for m in (self.mass, self.stiffness):
+            ad, ao, _ = self._blocks(m)
+            vals = []
+            for blk in (ad, ao):
+                if blk is None:
+                    vals.append(np.zeros(0))
+                else:
+                    with CSRArrays(blk) as (_, _, a):
+                        vals.append(a.copy())
+            base.append(vals)
+        self._base = base
+
+    def _assemble_jv_compiled(self, shift):
+        if getattr(self, "_pos", None) is None:
+            self._setup_compiled_jacobian()
+        jv = self.jv
+        ad, ao, _ = self._blocks(jv)
+        (m_ad, m_ao), (k_ad, k_ao) = self._base
+        vs = self.vspace
+        if self.nonlinear:
+            vs.global_to_local(self._v, self._vloc)
+        with CSRArrays(ad) as (_, _, a):
+            np.multiply(m_ad, shift, out=a)
+            a += k_ad
+            if ao is not None:
+                with CSRArrays(ao) as (_, _, b):
+                    np.multiply(m_ao, shift, out=b)
+                    b += k_ao
+                    self._nonlinear_into(a, b)
+            else:
+                self._nonlinear_into(a, np.zeros(0))
+        if len(self._ghost_cells):
+            dofs = vs.cell_dofs
+            for g, c in enumerate(self._ghost_cells):
+                idx = dofs[c]
+                jv.setValuesLocal(idx, idx, self._ghost_vals[g],
+                                  addv=PETSc.InsertMode.ADD_VALUES)
+        jv.assemble()
+
+    def _nonlinear_into(self, a, b):
+        if not self.nonlinear:
+            return
+        _nonlinear_jacobian(self.vspace.cell_dofs, self._tab, self._ptens,
+                            self.constants[I_D1], self.constants[I_D2],
+                            self._vloc.getArray(readonly=True), self._pos, a, b,
+                            self._ghost_cells, self._ghost_vals)
+
+    def _expand(self, shift, mat):
+        """The (v, n, xi) Jacobian from J_v: its v rows are J_v's rows (columns times 3, in
+        the same order), n and xi rows hold shift on the diagonal."""
+        if getattr(self, "_expand_map", None) is None:
+            self._setup_expand(mat)
+        vpos, dpos = self._expand_map
+        ad, ao, _ = self._blocks(self.jv)
+        ad3, ao3, _ = self._blocks(mat)
+        with CSRArrays(ad) as (_, _, a), CSRArrays(ad3) as (_, _, a3):
+            a3[vpos] = a
+            a3[dpos] = shift
+        if ao is not None:
+            with CSRArrays(ao) as (_, _, b), CSRArrays(ao3) as (_, _, b3):
+                b3[:] = b
+        mat.assemble()
+
+    def _setup_expand(self, mat):
+        ad, ao, garray = self._blocks(self.jv)
+        ad3, ao3, garray3 = self._blocks(mat)
+        assert np.array_equal(garray3, 3 * garray), "unexpected (v, n, xi) column map"
+        with CSRArrays(ad) as (ia, ja, _), CSRArrays(ad3) as (ia3, ja3, _):
+            n = len(ia) - 1
+            lens = np.diff(ia)
+            assert np.array_equal(np.diff(ia3)[0::3], lens)
+            assert np.all(np.diff(ia3)[1::3] == 1) and np.all(np.diff(ia3)[2::3] == 1)
+            start3 = np.asarray(ia3[0:-1:3], dtype=np.int64)
+            vpos = np.repeat(start3, lens) + (np.arange(ia[-1]) - np.repeat(ia[:-1], lens))
+            assert np.array_equal(ja3[vpos], 3 * np.asarray(ja))
+            dpos = np.concatenate([np.asarray(ia3[1::3][:n]), np.asarray(ia3[2::3][:n])])
+        if ao is not None:
+            with CSRArrays(ao) as (io, jo, _), CSRArrays(ao3) as (io3, jo3, _):
+                assert np.array_equal(np.asarray(io3)[0::3], np.asarray(io)) and \
+                    np.array_equal(jo3, jo), "unexpected (v, n, xi) off-diagonal block"
+        self._expand_map = (vpos, dpos)
 
     @property
     def _local_v_rows(self):
@@ -468,7 +737,7 @@ class EPSolver:
             EVENTS["EPReaction"].end()
             return
         if self.reactions:
-            cell_rhs_nodes(state, self.temperature_owned, self.karma, self.activation, out)
+            _nodal_reactions(state, self._rates, self.karma, self.activation, out)
         else:
             out[...] = 0.0
         for pulse, mask in zip(self.pulses, self.pulse_masks):
