@@ -35,12 +35,15 @@ helpers and kernel import):
 - ``fused_blocked_baij`` (vector only): the benchmark's element loop with
   MatSetValuesBlockedLocal of 3x3 node blocks into a BAIJ matrix from the DM;
 - ``specialised_compute``: a hand-written Laplacian element loop (no kernel, no insertion),
-  a lower bound for the compute part.
+  a lower bound for the compute part;
+- ``dmcreatematrix`` (option ``dmmatrix``): the time of DMCreateMatrix for the space beside
+  ``FunctionSpace.create_matrix``'s, and whether their patterns and maps are equal.
 
 Options (plexem.options): -n (cells per direction, 64), -output_dir (output/bench_assembly),
 -bench_repeats (assemblies timed, 7), -bench_matmults (MatMults timed, 50), -bench_chunk
 (cells per batch, 8192), -bench_cases (scalar,vector), -bench_alternatives
-(compute,zeros,rcv,numba,coo,baij,specialised; "none": the production numbers only).
+(compute,zeros,rcv,numba,coo,baij,specialised,dmmatrix; "none" or 0: the production numbers
+only).
 """
 
 import ctypes
@@ -81,7 +84,7 @@ FENICS = {"scalar": {"cells_per_s": 1.6e5, "matmults_per_assembly": 270},
           "vector": {"cells_per_s": 6.1e4, "matmults_per_assembly": 45}}
 REQUIRED_FACTOR = 2.0
 CASES = {"scalar": 1, "vector": 3}
-ALTERNATIVES = ("compute", "zeros", "rcv", "numba", "coo", "baij", "specialised")
+ALTERNATIVES = ("compute", "zeros", "rcv", "numba", "coo", "baij", "specialised", "dmmatrix")
 
 # Loops appended to plexem.fem.loops.TEMPLATE, so they share its _point/_evaluate/_add_jacobian
 # (and the kernel import) with the production jacobian_cells.
@@ -378,10 +381,12 @@ class Case:
         self.name, self.ncomp, self.mesh, self.clock = name, ncomp, mesh, clock
         self.comm = mesh.comm
         setup = {}
+        self.setup_cpu = {}
         self.space, setup["space_s"], _ = clock.run(
             FunctionSpace, mesh, [Field("u", "Q1", ncomp)])
         self.form, setup["form_s"], _ = clock.run(Form, self.space, None, laplace_jacobian)
-        self.mat, setup["matrix_s"], _ = clock.run(self.space.create_matrix)
+        self.mat, setup["matrix_s"], self.setup_cpu["matrix_s"] = clock.run(
+            self.space.create_matrix)
         self.u = self.space.create_global_vec()
         self.u.zeroEntries()
         _, setup["first_assembly_s"], _ = clock.run(self.assemble)
@@ -524,10 +529,25 @@ class Case:
             g = geometry_of(self.space)
             sargs = (self.form.cells, self.space.quadrature.dphi, g.invj, g.wdet, self.ncomp)
             out["specialised_compute"] = compute(lambda: specialised_laplace(*sargs))
+        if "dmmatrix" in which:
+            out["dmcreatematrix"] = self._dm_matrix()
         probe.x.destroy()
         probe.ref.destroy()
         out["others_cpu_share"] = window.share()
         return out
+
+    def _dm_matrix(self):
+        """DMCreateMatrix of the space (what create_matrix replaced for AIJ): its time, and
+        whether its nonzero pattern and local-to-global map equal create_matrix's."""
+        ref, wall, cpu = self.clock.run(self.space.dm.createMatrix)
+        ai, aj, _ = self.mat.getValuesCSR()
+        ri, rj, _ = ref.getValuesCSR()
+        same = (np.array_equal(ai, ri) and np.array_equal(aj, rj) and np.array_equal(
+            self.mat.getLGMap()[0].getIndices(), ref.getLGMap()[0].getIndices()))
+        ref.destroy()
+        return {"s": wall, "cpu_s": cpu, "create_matrix_s": self.setup["matrix_s"],
+                "create_matrix_cpu_s": self.setup_cpu["matrix_s"],
+                "same_pattern": bool(self.comm.allreduce(same, op=MPI.LAND))}
 
     def _local(self, mat):
         """One assembly through plexem's compiled loop calling MatSetValuesLocal per cell."""
@@ -693,11 +713,11 @@ def read_options():
     if bad:
         raise options.OptionError(f"-bench_cases: unknown case(s) {bad} (known: scalar, vector)")
     alts = options.get_string("bench_alternatives", ",".join(ALTERNATIVES))
-    alts = [] if alts == "none" else alts.split(",")
+    alts = [] if alts in ("none", "0") else alts.split(",")
     bad = [a for a in alts if a not in ALTERNATIVES]
     if bad:
         raise options.OptionError(f"-bench_alternatives: unknown {bad} "
-                                  f"(known: {', '.join(ALTERNATIVES)}, or none)")
+                                  f"(known: {', '.join(ALTERNATIVES)}, or none / 0)")
     return {"n": options.get_int("n", 64, minimum=1),
             "output_dir": options.get_string("output_dir", "output/bench_assembly"),
             "repeats": options.get_int("bench_repeats", 7, minimum=1),
@@ -734,7 +754,7 @@ def print_table(result):
           f"{'cells/s':>8} {'(cpu)':>8} {'proj.':>8} {'rel_diff':>8}")
     for name in result["cases"]:
         for strategy, r in result["insertion"].get(name, {}).items():
-            if not isinstance(r, dict) or "skipped" in r:
+            if not isinstance(r, dict) or "skipped" in r or strategy == "dmcreatematrix":
                 continue
             print(f"{name + ' ' + strategy:31} {_fmt(r.get('assembly_s'), '.3f', 6)} "
                   f"{_fmt(r.get('assembly_cpu_s'), '.3f', 6)} "
@@ -746,6 +766,12 @@ def print_table(result):
                   f"{_fmt(r.get('max_rel_diff'), '.1e', 8)}")
     print("(compute, insert: CPU s; proj.: cells/s (CPU) of plexem's element loop plus that "
           "insertion)")
+    for name in result["cases"]:
+        r = result["insertion"].get(name, {}).get("dmcreatematrix")
+        if r:
+            print(f"{name}: create_matrix {r['create_matrix_s']:.2f} s (cpu "
+                  f"{r['create_matrix_cpu_s']:.2f}), DMCreateMatrix {r['s']:.2f} s (cpu "
+                  f"{r['cpu_s']:.2f}), same pattern and map: {r['same_pattern']}")
 
 
 def main():
