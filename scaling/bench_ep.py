@@ -80,8 +80,30 @@ def _time_mult(comm, mat, n):
     return comm.allreduce(w, op=MPI.MAX), comm.allreduce(c, op=MPI.MAX)
 
 
+CPU_PARTS = {"_ifunction": "residual_assembly", "_ijacobian": "jacobian_assembly",
+             "_rhs": "reaction"}
+
+
+def _count_cpu(cpu):
+    """Wrap the EP solver's TS callbacks so that their CPU time adds up in ``cpu`` (PETSc's
+    events give wall time, which other jobs inflate on a shared machine)."""
+    for name, part in CPU_PARTS.items():
+        method = getattr(EPSolver, name)
+
+        def timed(self, *args, _method=method, _part=part):
+            c = time.process_time()
+            try:
+                return _method(self, *args)
+            finally:
+                cpu[_part] += time.process_time() - c
+
+        setattr(EPSolver, name, timed)
+
+
 def main():
     PETSc.Log.begin()  # event timings need the default log handler
+    cpu_parts = dict.fromkeys(CPU_PARTS.values(), 0.0)
+    _count_cpu(cpu_parts)
     comm = MPI.COMM_WORLD
     case = options.get_string("case", "reference", choices=tuple(CASES))
     steps = options.get_int("steps", 200, minimum=1)
@@ -96,6 +118,8 @@ def main():
     setup_s = time.perf_counter() - t0
     # One step outside the timed stage: numba cache loads, first assembly fixes the pattern.
     ep.run(dt, dt)
+    for k in cpu_parts:
+        cpu_parts[k] = 0.0
     stage = PETSc.Log.Stage("EP steps")
     stage.push()
     comm.Barrier()
@@ -136,6 +160,11 @@ def main():
         "others_cpu_share": others,
         "split_seconds_per_step": split,
         "split_share": {k: v / per_step for k, v in split.items()},
+        # CPU seconds per step of the callbacks; the rest is PETSc's SNES/KSP/PC/TS work.
+        "cpu_split_seconds_per_step": dict(
+            {k: comm.allreduce(v, op=MPI.MAX) / steps for k, v in cpu_parts.items()},
+            solver_and_rest=per_step_cpu - sum(comm.allreduce(v, op=MPI.MAX)
+                                               for v in cpu_parts.values()) / steps),
         "other_seconds_per_step": per_step - sum(split.values()),
         "matmult_seconds": mm_wall, "matmult_cpu_seconds": mm_cpu,
         "matmult_equivalents_per_step": per_step / mm_wall,
@@ -177,9 +206,11 @@ def _table(r):
             ("Newton per step, KSP per Newton", f"{r['newton_per_step']:.2f}, "
              f"{r['ksp_per_newton']:.2f}")]
     for k, v in r["split_seconds_per_step"].items():
-        rows.append((k.replace("_", " ") + " (s/step, share)",
+        rows.append((k.replace("_", " ") + " (wall s/step, share)",
                      f"{v:.4f} ({100 * r['split_share'][k]:.0f} %)"))
     rows.append(("rest (s/step)", f"{r['other_seconds_per_step']:.4f}"))
+    for k, v in r["cpu_split_seconds_per_step"].items():
+        rows.append((k.replace("_", " ") + " (CPU s/step)", f"{v:.4f}"))
     rows.append(("peak RSS MB per node (machine)",
                  ", ".join(f"{v:.0f}" for v in r["peak_rss_mb_per_node"].values())))
     rows.append(("solver", ", ".join(f"{k[3:]}={v}" for k, v in r["solver"].items() if v)))
