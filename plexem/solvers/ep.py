@@ -557,9 +557,17 @@ class EPSolver:
         fa = f.getArray().reshape(-1, 3)
         fa[:, 1:] = da[:, 1:]
         if self.mass_mode == "consistent":
-            self._vdot.getArray()[:] = da[:, 0]
-            self.mass.multAdd(self._vdot, self._kv, self._fv)
-            fa[:, 0] = self._fv.getArray(readonly=True)
+            # vdot is exactly zero at the explicit first stage and at Newton's first iterate
+            # from the predictor (Y = Z): M vdot is then skipped.
+            moving = bool(da[:, 0].any())
+            if self.mesh.comm.size > 1:
+                moving = self.mesh.comm.allreduce(moving, op=MPI.LOR)
+            if moving:
+                self._vdot.getArray()[:] = da[:, 0]
+                self.mass.multAdd(self._vdot, self._kv, self._fv)
+                fa[:, 0] = self._fv.getArray(readonly=True)
+            else:
+                fa[:, 0] = self._kv.getArray(readonly=True)
         else:
             fa[:, 0] = da[:, 0] + self._kv.getArray(readonly=True) * \
                 self.inv_lumped_mass.getArray(readonly=True)
