@@ -26,21 +26,30 @@ Linear algebra.  Only v diffuses: the I-Jacobian is shift * M + dK(v)/dv on the 
 shift * I on the n and xi rows.  The v operators live on a scalar Q1 space (27 nonzeros per
 row): the mass M, the v-independent stiffness K0 = K(0) (isotropic D0/2 part plus the fibre
 term), and the exact v-block Jacobian J_v.  The TS Jacobian is an AIJ matrix over (v, n, xi)
-with exactly that sparsity (v rows couple to v columns only, n and xi rows are diagonal), so
-a MatMult costs about a third of the 3x3-block matrix DMCreateMatrix would give (9x fewer
-nonzeros).  The residual is M vdot + K0 v + R1(v), where R1(v) = int (D1 v + D2 v^2) J C^-1
-grad v . grad w is integrated at the same Gauss points as the generic form by a compiled
-loop over precomputed per-point tensors (P = w det J invJ (J C^-1) invJ^T, six numbers per
-point); with D1 = D2 = 0 the residual is two MatMults.  It equals the generic Form residual
-to round-off (tests/test_ep.py).  Reusing the Jacobian and preconditioner between Newton
-iterations and steps is PETSc's -ep_snes_lag_jacobian / -ep_snes_lag_preconditioner (with
-..._persists); the residual is always exact, so the |F|_inf test stays honest.  A lagged
-Jacobian is rebuilt by ``run`` when dt or the deformation changes.
+with exactly that sparsity (v rows couple to v columns only, n and xi rows are diagonal):
+29 nonzeros per node instead of the 243 of DMCreateMatrix's 3x3 blocks (MatMult on the
+reference slab: 1.1 ms instead of 22.7).  The residual is M vdot + K0 v + R1(v), where
+R1(v) = int (D1 v + D2 v^2) J C^-1 grad v . grad w is integrated at the same Gauss points as
+the generic form by a compiled loop over precomputed per-point tensors (P = w det J invJ
+(J C^-1) invJ^T, six numbers per point); with D1 = D2 = 0 the residual is two MatMults.  The
+v-block Jacobian shift M + K0 + dR1/dv is assembled by a compiled loop straight into the CSR
+values (rows owned by other ranks through MatSetValuesLocal); -ep_jacobian_assembly generic
+uses the generic Form instead.  Both equal the generic assembly to round-off
+(tests/test_ep.py).  ARKIMEX evaluates G(t_n+1, U_n+1) twice (last stage of a step, first of
+the next) and K(v) v twice (last Newton iterate, explicit first stage): both are memoised,
+compared by value.  Newton starts from the explicit Euler predictor U_n + dt G(t_n, U_n)
+(ars111; -ep_initial_guess previous keeps PETSc's U_n).  Reusing the Jacobian and
+preconditioner between Newton iterations and steps is PETSc's -ep_snes_lag_jacobian /
+-ep_snes_lag_preconditioner (with ..._persists); the residual is always exact, so the
+|F|_inf test stays honest.  A lagged Jacobian is rebuilt by ``run`` when dt or the
+deformation changes.
 
 Options (prefix ep_, plus PETSc's own -ep_ts_*, -ep_snes_*, -ep_ksp_*, -ep_pc_*):
   -ep_mass consistent|lumped       mass of v in the I-function
   -ep_snes_linf_atol 1e-7          Newton stops when |F|_inf < atol (the paper's test); 0
                                    leaves PETSc's default tests
+  -ep_initial_guess explicit|previous   Newton's start (ars111): predictor or U_n
+  -ep_jacobian_assembly compiled|generic  how J_v is assembled (consistent mass)
 """
 
 import numba
