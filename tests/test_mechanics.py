@@ -284,3 +284,74 @@ def test_inverting_load_cuts_steps_then_fails_clearly():
         ms = MechanicsSolver(mesh, _fibres(mesh), bcs, material="neo_hookean")
         with pytest.raises(SolverDivergedError, match="last converged factor"):
             ms.solve()
+
+
+def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
+    """The paper's first test (run/mms_ring.opts) with a neo-Hookean law, 3 levels
+    (80, 640, 4864 cells): u converges at rate 1 in H1 (Q1); Pi and p in L2 at least at
+    rate 1, the paper's estimate (measured: Pi 1.17, p 1.96, i.e. faster on these
+    meshes).  With the paper's Holzapfel-Ogden
+    parameters the exact stress reaches 1e8 kPa (L2 norm 1.5e6) and these levels are
+    pre-asymptotic: see the issue notes."""
+    from helpers import run_plexem, summary
+
+    out = tmp_path / "mms"
+    proc = run_plexem(["-options_file", "run/mms_ring.opts", "-output_dir", str(out),
+                       "-mms_refinements", "3", "-mech_material", "neo_hookean"])
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    s = summary(out)
+    assert len(s["h"]) == 3
+    assert abs(s["rate_u_h1"] - 1) < 0.1, s
+    assert s["rate_pi_l2"] > 0.9, s
+    assert s["rate_p_l2"] > 0.9, s
+    assert (out / "mms_ring_errors.png").exists()
+
+
+@pytest.mark.parallel
+def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
+    """run/mech.opts (FGMRES, Schur fieldsplit, GAMG with the rigid-body near-null space on
+    the displacement) gives the MUMPS solution of the active cube to 1e-7."""
+    from helpers import options_from_file
+
+    def solve(opts):
+        mesh = _box(4)
+        with petsc_options(**opts):
+            ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs())
+            ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
+            ms.solve()
+            assert ms.snes.getKSP().getPC().getType() == opts.get("mech_pc_type", "lu")
+        # Two distributions of the same mesh may place and order the vertices differently:
+        # gather every rank's vertices and sort the displacements by coordinates.
+        comm = mesh.comm
+        x = np.concatenate(comm.allgather(np.round(mesh.coordinates, 9)))
+        u = np.concatenate(comm.allgather(ms.displacement()))
+        x, first = np.unique(x, axis=0, return_index=True)
+        return u[first], ms.ksp_iterations
+
+    fs = dict(options_from_file("run/mech_newton.opts"))
+    fs.update(options_from_file("run/mech.opts"))
+    fs.pop("options_file")
+    fs["mech_ksp_rtol"] = "1e-10"
+    fs["mech_snes_linf_atol"] = "1e-10"
+    u_fs, ksp = solve(fs)
+    u_lu, _ = solve({"mech_snes_linf_atol": "1e-10", "mech_load_steps": fs["mech_load_steps"]})
+    assert np.abs(u_fs - u_lu).max() < 1e-7
+    assert sum(ksp) > 0
+
+
+def test_cantilever_tip_converges_under_refinement(tmp_path):
+    """The community cantilever (run/beam.opts, Guccione, follower pressure 0.004 kPa on
+    z = 0) at 20x2x2, 40x4x4 and 80x8x8 cells: the beam bends up (+z), stays symmetric in
+    y, and the tip position's change falls with refinement (measured 0.102 then 0.034 mm;
+    the 10x1x1 mesh is pre-asymptotic: Q1/P0 in bending)."""
+    from helpers import run_plexem, summary
+
+    out = tmp_path / "beam"
+    proc = run_plexem(["-options_file", "run/beam.opts", "-output_dir", str(out),
+                       "-mesh_box_faces", "20,2,2", "-beam_refinements", "3"])
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    tips = np.array(summary(out)["tip_positions"])
+    assert (tips[:, 2] > 3.5).all() and np.abs(tips[:, 1] - 0.5).max() < 1e-10
+    steps = np.linalg.norm(np.diff(tips, axis=0), axis=1)
+    assert steps[1] < 0.5 * steps[0], tips
+    assert (out / "beam.xdmf").exists()

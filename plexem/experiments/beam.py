@@ -5,7 +5,8 @@ face z = 0 (it pushes along -N = +z: the beam bends up).
 
 Refined -beam_refinements times from -mesh_box_faces; at each level the deformed position
 of the point (10, 0.5, 1) goes to summary.json (``tip_position``, one per level, the finest
-last), with Newton iterations and dofs.  Options from run/beam.opts.
+last), with Newton iterations and dofs; the finest fields to beam.xdmf.  Options from
+run/beam.opts.
 """
 
 import numpy as np
@@ -48,4 +49,6 @@ def run(output_dir, comm):
                "newton_its": its, "ksp_its": ksp, "tip_positions": tips,
                "tip_position": tips[-1], "formulation": ms.formulation}
     write_summary(output_dir, summary, comm)
+    from plexem.io.mechanics_output import write_mechanics
+    write_mechanics(f"{output_dir}/beam.xdmf", ms)
     return summary

@@ -114,13 +114,9 @@ def run(output_dir, comm):
 
 
 def _write_fields(output_dir, ms):
-    from plexem.io.xdmf import XDMFWriter
+    from plexem.io.mechanics_output import write_mechanics
 
-    cf = ms.cell_fields()
-    with XDMFWriter(f"{output_dir}/mms_ring.xdmf", ms.mesh) as out:
-        out.write(0.0, {"displacement": ("vertex", ms.displacement()),
-                        "pressure": ("cell", ms.pressure()[:, None]),
-                        "stress": ("cell", cf["stress"]), "J": ("cell", cf["J"][:, None])})
+    write_mechanics(f"{output_dir}/mms_ring.xdmf", ms)
 
 
 def _plot(output_dir, s):

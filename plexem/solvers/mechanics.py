@@ -183,10 +183,14 @@ class MechanicsSolver(NonlinearSolver):
         self.load_steps = options.get_int(prefix + "load_steps", 1, minimum=1)
         self.max_step_cuts = options.get_int(prefix + "max_step_cuts", 6, minimum=0)
         base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_max_it": 50,
-                "ksp_type": "preonly", "pc_type": "lu",
-                "pc_factor_mat_solver_type": "mumps"}
+                "ksp_type": "preonly", "pc_type": "lu"}
         base.update(defaults or {})
         super().__init__(form, prefix, base)
+        pc = self.snes.getKSP().getPC()
+        if pc.getType() in ("lu", "cholesky") and \
+                not PETSc.Options().hasName(prefix + "pc_factor_mat_solver_type"):
+            # PETSc's own LU has no pivoting for the zero pressure block: MUMPS by default.
+            pc.setFactorSolverType("mumps")
         self._inverted = False
         if self.linf_atol > 0:
             self.snes.setConvergenceTest(self._converged)
@@ -406,6 +410,10 @@ class MechanicsSolver(NonlinearSolver):
         total = 0
         lam_prev = start if start < 1.0 else 0.0
         good = self.solution.copy()
+        # The last two converged (factor, state): the next step starts from their linear
+        # extrapolation (a secant predictor), which saves most of the Newton iterations of
+        # a continuation; a step that failed restarts from the last converged state.
+        converged = [(lam_prev, good)]
         self.newton_iterations = []
         self.ksp_iterations = []
         queue = list(targets)
@@ -415,6 +423,10 @@ class MechanicsSolver(NonlinearSolver):
             self.load_factor = lam
             self._update_loads(t)
             self._inverted = False
+            if cuts == 0 and len(converged) == 2:
+                (l0, u0), (l1, u1) = converged
+                u1.copy(self.solution)
+                self.solution.axpy((lam - l1) / (l1 - l0), u1 - u0)
             try:
                 its = super().solve(self.solution, where)
                 self.newton_iterations.append(its)
@@ -422,6 +434,7 @@ class MechanicsSolver(NonlinearSolver):
                 total += its
                 queue.pop(0)
                 good = self.solution.copy()
+                converged = [converged[-1], (lam, good)]
                 lam_prev = lam
                 cuts = 0
             except SolverDivergedError as err:

@@ -37,7 +37,8 @@ class NonlinearSolver:
         self.matrix.setOptionsPrefix(prefix)
         self.snes.setFunction(self._residual, self.residual_vec)
         self.snes.setJacobian(self._jacobian, self.matrix, self.matrix)
-        self.snes.setConvergenceHistory()
+        # Each solve's own history (reset at every SNESSolve).
+        self.snes.setConvergenceHistory(reset=True)
         self.snes.setFromOptions()
         self.history = []
 
@@ -60,8 +61,16 @@ class NonlinearSolver:
             raise SolverDivergedError(
                 f"{self.prefix}snes diverged{' ' + where if where else ''}: {name} after "
                 f"{self.snes.getIterationNumber()} Newton iterations; residual norms "
-                + ", ".join(f"{r:.3e}" for r in hist))
+                + _history_text(hist))
         return self.snes.getIterationNumber()
+
+
+def _history_text(hist, head=3, tail=8):
+    """Residual norms, the middle of a long history elided."""
+    norms = [f"{r:.3e}" for r in hist]
+    if len(norms) > head + tail + 1:
+        norms = norms[:head] + [f"... ({len(norms) - head - tail} more)"] + norms[-tail:]
+    return ", ".join(norms)
 
 
 def _reason_name(reason):
