@@ -3,9 +3,9 @@ rest state, objectivity, patch test, Taylor tests, active contraction, 1 vs 2 ra
 
 import numpy as np
 import pytest
+from helpers import petsc_options
 from petsc4py import PETSc
 
-from helpers import petsc_options
 from plexem.fem.codegen import specialise
 from plexem.fem.taylor import taylor_test
 from plexem.mesh.build import create_box

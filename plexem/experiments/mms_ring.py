@@ -27,7 +27,6 @@ ENTRIES = ["load_residual", "error_stress_cell", "error_stress_point", "error_pr
 
 
 def solve_level(mesh, material):
-    x = mesh.coordinates
     fibres = mms.ring_frame(mesh.coordinates[mesh.cell_vertices].mean(axis=1))
     bcs = [BoundaryCondition("dirichlet", lab, value=mms.exact_displacement_numpy)
            for lab in ("inner", "outer")]
@@ -49,7 +48,6 @@ def solve_level(mesh, material):
     # Start from the interpolant of the exact displacement and pressure scaled by the
     # first load factor: Newton then follows the load path.
     its = ms.solve(where=f"on mesh {mesh.name} ({mesh.num_global_cells} cells)")
-    del x
     return ms, kernels, its
 
 
@@ -125,7 +123,8 @@ def _plot(output_dir, s):
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(5, 4))
-    for key, lab in (("error_pi_l2", r"$\|\Pi-\Pi_h\|_{L^2}$"), ("error_p_l2", r"$\|p-p_h\|_{L^2}$"),
+    for key, lab in (("error_pi_l2", r"$\|\Pi-\Pi_h\|_{L^2}$"),
+                     ("error_p_l2", r"$\|p-p_h\|_{L^2}$"),
                      ("error_u_h1", r"$\|u-u_h\|_{H^1}$")):
         ax.loglog(s["dofs"], s[key], "o-", label=lab)
     d = np.array(s["dofs"], dtype=float)

@@ -57,6 +57,7 @@ import math
 import numba
 import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
+from plexem.fem.geometry import inv3
 from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
                               _evaluate_t, _expand, _jacobian_scratch, _point_t, _search,
                               element_layout)
@@ -73,21 +74,7 @@ def _deformation(gu, F, Finv):
     for i in range(3):
         for j in range(3):
             F[i, j] = gu[i, j] + (1.0 if i == j else 0.0)
-    c00 = F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]
-    c01 = F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2]
-    c02 = F[1, 0] * F[2, 1] - F[1, 1] * F[2, 0]
-    det = F[0, 0] * c00 + F[0, 1] * c01 + F[0, 2] * c02
-    inv = 1.0 / det
-    Finv[0, 0] = c00 * inv
-    Finv[1, 0] = c01 * inv
-    Finv[2, 0] = c02 * inv
-    Finv[0, 1] = (F[0, 2] * F[2, 1] - F[0, 1] * F[2, 2]) * inv
-    Finv[1, 1] = (F[0, 0] * F[2, 2] - F[0, 2] * F[2, 0]) * inv
-    Finv[2, 1] = (F[0, 1] * F[2, 0] - F[0, 0] * F[2, 1]) * inv
-    Finv[0, 2] = (F[0, 1] * F[1, 2] - F[0, 2] * F[1, 1]) * inv
-    Finv[1, 2] = (F[0, 2] * F[1, 0] - F[0, 0] * F[1, 2]) * inv
-    Finv[2, 2] = (F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]) * inv
-    return det
+    return inv3(F, Finv)
 
 
 @numba.njit(cache=True, inline="always")

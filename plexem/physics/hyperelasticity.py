@@ -152,7 +152,7 @@ def kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, dG):
 
 
 @numba.njit(cache=True, inline="always")
-def _cofactor(F, cof):
+def cofactor(F, cof):
     """cof = cof F = J F^-T (= dJ/dF); returns J."""
     cof[0, 0] = F[1, 1] * F[2, 2] - F[1, 2] * F[2, 1]
     cof[0, 1] = F[1, 2] * F[2, 0] - F[1, 0] * F[2, 2]
@@ -169,7 +169,7 @@ def _cofactor(F, cof):
 @numba.njit(cache=True, inline="always")
 def add_spherical(F, pref, G, cof):
     """G -= p_ref J I (cof: scratch 3 x 3, left holding cof F)."""
-    J = _cofactor(F, cof)
+    J = cofactor(F, cof)
     for i in range(3):
         G[i, i] -= pref * J
 
@@ -177,7 +177,7 @@ def add_spherical(F, pref, G, cof):
 @numba.njit(cache=True, inline="always")
 def add_spherical_tangent(F, pref, dG, cof):
     """dG -= p_ref I (x) cof F."""
-    _cofactor(F, cof)
+    cofactor(F, cof)
     for i in range(3):
         for kc in range(3):
             for L in range(3):

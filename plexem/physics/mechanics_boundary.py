@@ -15,6 +15,9 @@ cof(F) = J F^-T, whose derivative is d cof_iA / dF_kL = (cof_iA cof_kL - cof_kA 
 """
 
 import numba
+import numpy as np
+
+from plexem.physics.hyperelasticity import cofactor
 
 # Constants of the kernels.
 P_PRESSURE = 0
@@ -25,19 +28,11 @@ T_TRACTION = 0
 @numba.njit(cache=True, inline="always")
 def _cofactor(gu, cof):
     """cof = cof(F) for F = I + gu[0:3]; returns J."""
-    f00, f01, f02 = 1.0 + gu[0, 0], gu[0, 1], gu[0, 2]
-    f10, f11, f12 = gu[1, 0], 1.0 + gu[1, 1], gu[1, 2]
-    f20, f21, f22 = gu[2, 0], gu[2, 1], 1.0 + gu[2, 2]
-    cof[0, 0] = f11 * f22 - f12 * f21
-    cof[0, 1] = f12 * f20 - f10 * f22
-    cof[0, 2] = f10 * f21 - f11 * f20
-    cof[1, 0] = f02 * f21 - f01 * f22
-    cof[1, 1] = f00 * f22 - f02 * f20
-    cof[1, 2] = f01 * f20 - f00 * f21
-    cof[2, 0] = f01 * f12 - f02 * f11
-    cof[2, 1] = f02 * f10 - f00 * f12
-    cof[2, 2] = f00 * f11 - f01 * f10
-    return f00 * cof[0, 0] + f01 * cof[0, 1] + f02 * cof[0, 2]
+    F = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            F[i, j] = gu[i, j] + (1.0 if i == j else 0.0)
+    return cofactor(F, cof)
 
 
 @numba.njit(cache=True, inline="always")

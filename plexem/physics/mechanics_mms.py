@@ -64,7 +64,7 @@ def ring_frame(x):
 KERNEL_TEMPLATE = r'''
 import numba
 import numpy as np
-from plexem.physics.hyperelasticity import _cofactor
+from plexem.physics.hyperelasticity import cofactor
 from plexem.physics.mechanics_mms import exact_displacement, exact_gradient
 
 WORK = 256
@@ -80,7 +80,7 @@ def _exact_stress(x, a, k, Pi, P, F):
             F[i, j] = gu[i, j] + (1.0 if i == j else 0.0)
     stress_kernel(F, a, x, k, Pi, np.empty(WORK))
     cof = np.empty((3, 3))
-    J = _cofactor(F, cof)  # cof F = J F^-T
+    J = cofactor(F, cof)  # cof F = J F^-T
     for i in range(3):
         Pi[i, i] -= p * J
     for i in range(3):
@@ -131,7 +131,7 @@ def error_stress_point(u, gu, a, ga, x, k):
             Fh[i, j] = gu[i, j] + (1.0 if i == j else 0.0)
     Pih = np.empty((3, 3))
     stress_kernel(Fh, a, x, k, Pih, np.empty(WORK))
-    Jh = _cofactor(Fh, np.empty((3, 3)))
+    Jh = cofactor(Fh, np.empty((3, 3)))
     s = 0.0
     for i in range(3):
         for j in range(3):

@@ -31,19 +31,20 @@ and ``robin`` (springs); any number, on labelled boundary parts.
 import ctypes
 
 import numpy as np
+from mpi4py import MPI
 
+from plexem import options
 from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
 from plexem.fem.reference import HEX_FACES
 from plexem.fem.space import DirichletBC, Field, FunctionSpace
-from plexem import options
 from plexem.petsc import _libpetsc_path, init
 from plexem.physics import hyperelasticity as he
 from plexem.physics import materials as material_registry
 from plexem.physics import mechanics_boundary as mb
 from plexem.physics.activation import ACTIVATION, I_GAMMA0, I_K0
-from plexem.solvers.nonlinear import NonlinearSolver, SolverDivergedError, _reason_name
+from plexem.solvers.nonlinear import NonlinearSolver, SolverDivergedError
 
 PETSc = init()
 
@@ -94,18 +95,13 @@ def _axis_of_plane(mesh, label):
     sums = mesh.comm.allreduce(np.abs(n).sum(axis=0) if len(n) else np.zeros(3))
     axis = int(np.argmax(sums))
     off = np.delete(np.abs(n), axis, axis=1) if len(n) else np.zeros((0, 2))
-    worst = mesh.comm.allreduce(float(off.max()) if off.size else 0.0, op=_max_op())
+    worst = mesh.comm.allreduce(float(off.max()) if off.size else 0.0, op=MPI.MAX)
     if worst > 1e-8:
         raise MechanicsError(
             f"normal-displacement condition on '{label}': the faces are not all normal to "
             f"one coordinate axis (largest tangential normal component {worst:.2e}); u.n = g "
             "is implemented on planar axis-aligned faces only (use dirichlet elsewhere)")
     return axis
-
-
-def _max_op():
-    from mpi4py import MPI
-    return MPI.MAX
 
 
 class MechanicsSolver(NonlinearSolver):
@@ -363,7 +359,7 @@ class MechanicsSolver(NonlinearSolver):
     # -- callbacks ------------------------------------------------------------------------
     def _residual(self, snes, x, f):
         self.form.assemble_residual(x, f)
-        jmin = self.mesh.comm.allreduce(float(self.form.cell_status), op=_max_op_min())
+        jmin = self.mesh.comm.allreduce(float(self.form.cell_status), op=MPI.MIN)
         self._jmin = jmin
         if not jmin > 0.0:
             # An inverted element: tell SNES the state is outside the domain (the line
@@ -484,10 +480,4 @@ class MechanicsSolver(NonlinearSolver):
         return self.space.field_array(lvec, "pressure")[:, 0]
 
 
-def _max_op_min():
-    from mpi4py import MPI
-    return MPI.MIN
-
-
-__all__ = ["BoundaryCondition", "MechanicsSolver", "MechanicsError", "SolverDivergedError",
-           "_reason_name"]
+__all__ = ["BoundaryCondition", "MechanicsSolver", "MechanicsError", "SolverDivergedError"]
