@@ -47,7 +47,7 @@ of J and F, for output.
 
 from plexem.fem.loops import _INSERT_CSR
 
-WORK_SIZE = 256
+WORK_SIZE = 320
 # Columns of cell_quantities' output: Pi (row-major 3 x 3), mean J, mean F (row-major).
 OUT_PI, OUT_J, OUT_F, NOUT = 0, 9, 10, 19
 
@@ -62,7 +62,7 @@ from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING
                               _evaluate_t, _expand, _jacobian_scratch, _point_t, _search,
                               element_layout)
 
-WORK_SIZE = 256
+WORK_SIZE = 320
 # True: the paper's three-field method (Pi in P0, the cell mean of G - p J I); False: the
 # two-field variant (Pi = G - p J I at each quadrature point).  Set by TEMPLATE_TWO_FIELD.
 PROJECTED = True
@@ -254,6 +254,11 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
     sq = np.empty((nq, 3, 3))
     bbar = np.empty((8, 3))
     dpi = np.empty((8, 3, 3, 3))
+    wbeta = np.empty((8, 3))
+    tdg = np.empty((8, 3))
+    pfi = np.empty((3, 3))
+    gradt = np.empty((3, 8))
+    finvq = np.empty((nq, 3, 3))
     have_o = ia_o.shape[0] > 0
     out = 0
     for ci in range(cells.shape[0]):
@@ -277,6 +282,9 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
             w = wdet[c, q]
             wq[q] = w
             jq[q] = J
+            for i in range(3):
+                for m in range(3):
+                    finvq[q, i, m] = Finv[i, m]
             _beta(Finv, tb, beta[q])
             for b in range(8):
                 for m in range(3):
@@ -298,35 +306,65 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
                 Pi[i, m] /= vol
             Pi[i, i] -= p * jbar
         if not PROJECTED:
-            # Two-field variant: every term at its own point.
+            # Two-field variant: every term at its own point.  With wb = w beta, P = G - p J I
+            # and beta_b = F^-T grad N_b, the three terms of K[i, k, a, b] (material, and the
+            # two from P F^-T) are all of the form sum_L T[a, i, k, L] dN_b/dX_L:
+            #   T = sum_m wb[a, m] dG[i, m, k, L] - wb[a, k] (P F^-T)[i, L]
+            #       - p J wb[a, i] F^-1[L, k].
+            # The element matrix of a hyperelastic law is symmetric, K[i, k, a, b] =
+            # K[k, i, b, a] (major symmetry of dP/dF), so only the blocks i <= k are summed.
             for i in range(3):
-                for kc in range(3):
+                for kc in range(i, 3):
                     for a_ in range(8):
                         for b in range(8):
-                            s = 0.0
-                            for q in range(nq):
-                                pb = 0.0
-                                for m in range(3):
-                                    dpim = (dgq[q, i, m, kc, 0] * gradn[q, b, 0]
-                                            + dgq[q, i, m, kc, 1] * gradn[q, b, 1]
-                                            + dgq[q, i, m, kc, 2] * gradn[q, b, 2])
-                                    if i == m:
-                                        dpim -= p * jq[q] * beta[q, b, kc]
-                                    s += wq[q] * dpim * beta[q, a_, m]
-                                    pim = sq[q, i, m] - (p * jq[q] if i == m else 0.0)
-                                    pb += pim * beta[q, b, m]
-                                s -= wq[q] * pb * beta[q, a_, kc]
-                            kb[i, kc, a_, b] = s
-                    active[i, kc] = True
-            for i in range(3):
+                            kb[i, kc, a_, b] = 0.0
                 for a_ in range(8):
-                    s = 0.0
-                    for q in range(nq):
-                        s -= wq[q] * jq[q] * beta[q, a_, i]
-                    kb[i, 3, a_, 0] = s
-                    kb[3, i, 0, a_] = s
-                active[i, 3] = True
-                active[3, i] = True
+                    kb[i, 3, a_, 0] = 0.0
+            for q in range(nq):
+                w = wq[q]
+                pj = p * jq[q]
+                for a_ in range(8):
+                    for m in range(3):
+                        wbeta[a_, m] = w * beta[q, a_, m]
+                for b in range(8):
+                    for m in range(3):
+                        gradt[m, b] = gradn[q, b, m]
+                for i in range(3):
+                    for L in range(3):
+                        pfi[i, L] = ((sq[q, i, 0] - (pj if i == 0 else 0.0)) * finvq[q, L, 0]
+                                     + (sq[q, i, 1] - (pj if i == 1 else 0.0)) * finvq[q, L, 1]
+                                     + (sq[q, i, 2] - (pj if i == 2 else 0.0)) * finvq[q, L, 2])
+                for i in range(3):
+                    for kc in range(i, 3):
+                        for a_ in range(8):
+                            wak = wbeta[a_, kc]
+                            wai = pj * wbeta[a_, i]
+                            for L in range(3):
+                                tdg[a_, L] = (wbeta[a_, 0] * dgq[q, i, 0, kc, L]
+                                              + wbeta[a_, 1] * dgq[q, i, 1, kc, L]
+                                              + wbeta[a_, 2] * dgq[q, i, 2, kc, L]
+                                              - wak * pfi[i, L] - wai * finvq[q, L, kc])
+                        for a_ in range(8):
+                            t0 = tdg[a_, 0]
+                            t1 = tdg[a_, 1]
+                            t2 = tdg[a_, 2]
+                            for b in range(8):
+                                kb[i, kc, a_, b] += t0 * gradt[0, b] + t1 * gradt[1, b] + \
+                                    t2 * gradt[2, b]
+                for i in range(3):
+                    for a_ in range(8):
+                        kb[i, 3, a_, 0] -= jq[q] * wbeta[a_, i]
+            for i in range(3):
+                for kc in range(i + 1, 3):
+                    for a_ in range(8):
+                        for b in range(8):
+                            kb[kc, i, b, a_] = kb[i, kc, a_, b]
+                for a_ in range(8):
+                    kb[3, i, 0, a_] = kb[i, 3, a_, 0]
+            for i in range(3):
+                for kc in range(4):
+                    active[i, kc] = True
+                    active[kc, i] = True
         # dPi_K[b, k]_im
         for b in range(8 if PROJECTED else 0):
             for kc in range(3):

@@ -40,7 +40,7 @@ K_ACTIVE_STRAIN, K_GAMMA0, K_K0, K_ACTIVE_STRESS, K_P_REF, K_MATERIAL = range(6)
 A_XI, A_FRAME, NAUX = 0, 1, 10
 # (i, j) frame pairs of the six components c_k.
 PAIRS = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [0, 2], [1, 2]], dtype=np.int64)
-WORK_SIZE = 256
+WORK_SIZE = 320
 
 
 @numba.njit(cache=True, inline="always")
@@ -118,8 +118,9 @@ def kirchhoff_stress(F, A, dpsi, B, G):
 
 
 @numba.njit(cache=True, inline="always")
-def kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, dG):
-    """dG_im/dF_kL (module doc) from B_k = F A_k (kirchhoff_stress computes it)."""
+def kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, DB, dG):
+    """dG_im/dF_kL (module doc) from B_k = F A_k (kirchhoff_stress computes it); H, FS and
+    DB (6 x 3 x 3) are scratch."""
     for i in range(3):
         for t in range(3):
             s = 0.0
@@ -130,25 +131,28 @@ def kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, dG):
         for i in range(3):
             for m in range(3):
                 H[kk, i, m] = B[kk, i, 0] * F[m, 0] + B[kk, i, 1] * F[m, 1] + B[kk, i, 2] * F[m, 2]
+    # DB[p] = sum_q psi_pq B_q first (6 x 6 x 9), then the rank-6 sum: O(6 * 9 * 15), and
+    # dG is symmetric in (i, m) because G is.
+    for p in range(6):
+        for kc in range(3):
+            for L in range(3):
+                t = 0.0
+                for q in range(6):
+                    t += d2psi[p, q] * B[q, kc, L]
+                DB[p, kc, L] = 4.0 * t
     for i in range(3):
-        for m in range(3):
+        for m in range(i, 3):
             for kc in range(3):
                 for L in range(3):
-                    s = 0.0
+                    v = 0.0
                     for p in range(6):
-                        hp = H[p, i, m]
-                        if hp == 0.0:
-                            continue
-                        t = 0.0
-                        for q in range(6):
-                            t += d2psi[p, q] * B[q, kc, L]
-                        s += hp * t
-                    v = 4.0 * s
+                        v += H[p, i, m] * DB[p, kc, L]
                     if i == kc:
                         v += FS[m, L]
                     if m == kc:
                         v += FS[i, L]
                     dG[i, m, kc, L] = v
+                    dG[m, i, kc, L] = v
 
 
 @numba.njit(cache=True, inline="always")
@@ -257,7 +261,7 @@ def stress_jacobian(F, a, x, k, G, dG, work):
     FS = work[171:180].reshape((3, 3))
     dpsi = work[186:192]
     d2psi = work[192:228].reshape((6, 6))
-    kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, dG)
+    kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, work[240:294].reshape((6, 3, 3)), dG)
     if ta != 0.0:
         add_active_tangent(F, frame[0], ta, dG)
     if k[K_P_REF] != 0.0:

@@ -67,7 +67,7 @@ import numpy as np
 from plexem.physics.hyperelasticity import cofactor
 from plexem.physics.mechanics_mms import exact_displacement, exact_gradient
 
-WORK = 256
+WORK = 320
 
 
 @numba.njit(cache=True, inline="always")
