@@ -175,6 +175,24 @@ def test_temporal_order(kind, mass, order):
     assert np.all(np.abs(rates - order) < 0.25), (errs, rates)
 
 
+@pytest.mark.parallel
+def test_zero_weight_calls_skipped_leave_the_steps_bitwise_unchanged():
+    """ars111: the explicit-stage I-function and the last-stage RHS have weight zero; the
+    solver skips them while stepping, which must not change a single bit of the state."""
+    mesh = _slab()
+    stim = Pulse("s", 2.0, 0.0, 0.2, "box", box=[0, 0.15, 0, 0.4, 0, 0.3])
+    states = []
+    for skip in (True, False):
+        with petsc_options(ep_snes_lag_jacobian="10", ep_snes_lag_jacobian_persists="1"):
+            ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), [stim],
+                          diffusion=DIFFUSION.values({"d0": 1.5, "d1": 0.4, "d2": 0.3}))
+        ep._imex_euler = skip  # (the predictor was chosen at construction)
+        ep.set_state(*_smooth_state(mesh))
+        ep.run(0.6, 0.03)
+        states.append(ep.owned_state().copy())
+    assert np.abs(states[0]).max() > 0.1 and np.array_equal(states[0], states[1])
+
+
 def test_identity_mass_schemes_refused_with_consistent_mass():
     from plexem.options import OptionError
 

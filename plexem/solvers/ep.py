@@ -35,10 +35,14 @@ the generic form by a compiled loop over precomputed per-point tensors (P = w de
 v-block Jacobian shift M + K0 + dR1/dv is assembled by a compiled loop straight into the CSR
 values (rows owned by other ranks through MatSetValuesLocal); -ep_jacobian_assembly generic
 uses the generic Form instead.  Both equal the generic assembly to round-off
-(tests/test_ep.py).  ARKIMEX evaluates G(t_n+1, U_n+1) twice (last stage of a step, first of
-the next) and K(v) v twice (last Newton iterate, explicit first stage): both are memoised,
-compared by value.  Newton starts from the explicit Euler predictor U_n + dt G(t_n, U_n)
-(ars111; -ep_initial_guess previous keeps PETSc's U_n).  Reusing the Jacobian and
+(tests/test_ep.py).  PETSc's ARKIMEX makes two calls per ars111 step whose results have
+weight zero in the scheme: the I-function at the explicit first stage (t_n, U_n, Udot = 0),
+stored as that stage's slope, which At[1, 0] = bt[0] = 0 never use, and the RHS G at the
+last stage (t_n + dt, U_n+1), which b[1] = 0 and the absence of a later stage never use.
+While ``run`` steps an ars111 TS the callbacks recognise them by their time (t_n, resp.
+t_n + dt, against TSGetTime = t_n) and return zeros: the step is bitwise unchanged
+(tests/test_ep.py) and costs two evaluations less.  Newton starts from the explicit Euler
+predictor U_n + dt G(t_n, U_n) (ars111; -ep_initial_guess previous keeps PETSc's U_n).  Reusing the Jacobian and
 preconditioner between Newton iterations and steps is PETSc's -ep_snes_lag_jacobian /
 -ep_snes_lag_preconditioner (with ..._persists); the residual is always exact, so the
 |F|_inf test stays honest.  A lagged Jacobian is rebuilt by ``run`` when dt or the
@@ -369,7 +373,6 @@ class EPSolver:
         self._build_stiffness()
         if getattr(self, "_pos", None) is not None:
             self._refresh_base()
-        self._kv_memo = np.zeros(0)
         self._jacobian_dt = -1.0  # a lagged Jacobian is rebuilt by the next run()
 
     def _owned_layout(self):
@@ -506,8 +509,10 @@ class EPSolver:
         # per step instead of 1.5 to 2).  -ep_initial_guess previous keeps PETSc's U_n.
         guess = options.get_string(p + "initial_guess", "explicit",
                                    choices=("explicit", "previous"))
-        self._predict = (guess == "explicit" and options.get_string(p + "ts_type") == "arkimex"
-                         and options.get_string(p + "ts_arkimex_type").lower() == "ars111")
+        self._imex_euler = (options.get_string(p + "ts_type") == "arkimex"
+                            and options.get_string(p + "ts_arkimex_type").lower() == "ars111")
+        self._predict = guess == "explicit" and self._imex_euler
+        self._stepping = False  # True while run() steps the TS (see _zero_weight_call)
         space = self.space
         ts = PETSc.TS().create(comm=space.dm.comm)
         ts.setOptionsPrefix(p)
@@ -524,11 +529,6 @@ class EPSolver:
         if self._predict:
             snes.setInitialGuess(self._initial_guess)
         self.ts = ts
-        # Memos (exact reuse, compared by value): ARKIMEX evaluates G(t_n+1, U_n+1) at the
-        # last stage of a step and again at the first stage of the next, and K(v) v at the
-        # last Newton iterate and again (with Udot = 0) at the next explicit first stage.
-        self._rhs_memo = (None, np.zeros(0), np.zeros(0))
-        self._kv_memo = np.zeros(0)
 
     def _initial_guess(self, snes, x):
         """x = U_n + dt G(t_n, U_n) (ars111; G from the first stage, just evaluated)."""
@@ -551,18 +551,23 @@ class EPSolver:
             out.axpy(1.0, self._rv)
         return out
 
+    def _zero_weight_call(self, ts, t, at_step_start):
+        """True for the two ARKIMEX calls of an ars111 step whose results have weight zero:
+        the I-function at the explicit first stage (time t_n, ``at_step_start``) and the RHS
+        at the last stage (time t_n + dt, not ``at_step_start``).  Stage times are t_n + dt c
+        with c = (0, 1) and TSGetTime is t_n during the step, so the time tells the stage.
+        Only while ``run`` steps the TS: direct calls are always evaluated."""
+        return self._stepping and self._imex_euler and (t == ts.getTime()) == at_step_start
+
     def _ifunction(self, ts, t, u, udot, f):
+        if self._zero_weight_call(ts, t, True):
+            f.zeroEntries()
+            return
         EVENTS["EPIFunction"].begin()
         ua = u.getArray(readonly=True).reshape(-1, 3)
         da = udot.getArray(readonly=True).reshape(-1, 3)
-        va = self._v.getArray()
-        same = np.array_equal(self._kv_memo, ua[:, 0])
-        if self.mesh.comm.size > 1:  # every rank must take the same (collective) branch
-            same = self.mesh.comm.allreduce(same, op=MPI.LAND)
-        if not same:
-            va[:] = ua[:, 0]
-            self._diffusion(self._v, self._kv)
-            self._kv_memo = va.copy()
+        self._v.getArray()[:] = ua[:, 0]
+        self._diffusion(self._v, self._kv)
         fa = f.getArray().reshape(-1, 3)
         fa[:, 1:] = da[:, 1:]
         if self.mass_mode == "consistent":
@@ -743,16 +748,12 @@ class EPSolver:
         return self._vrows
 
     def _rhs(self, ts, t, u, g):
+        if self._zero_weight_call(ts, t, False):
+            g.zeroEntries()
+            return
         EVENTS["EPReaction"].begin()
         state = u.getArray(readonly=True).reshape(-1, 3)
         out = g.getArray().reshape(-1, 3)
-        t_memo, u_memo, g_memo = self._rhs_memo
-        if t == t_memo and np.array_equal(state, u_memo):
-            out[...] = g_memo
-            if g != self._g:
-                g.copy(self._g)
-            EVENTS["EPReaction"].end()
-            return
         if self.reactions:
             _nodal_reactions(state, self._rates, self.karma, self.activation, out)
         else:
@@ -760,7 +761,6 @@ class EPSolver:
         for pulse, mask in zip(self.pulses, self.pulse_masks):
             if pulse.active(t):
                 out[mask, 0] += pulse.amplitude
-        self._rhs_memo = (t, state.copy(), out.copy())
         if g != self._g:
             g.copy(self._g)
         EVENTS["EPReaction"].end()
@@ -800,7 +800,11 @@ class EPSolver:
         self._observe = observe
         ts.setPostStep(self._post_step)
         ts.setErrorIfStepFails(False)
-        ts.solve(self.state)
+        self._stepping = True
+        try:
+            ts.solve(self.state)
+        finally:
+            self._stepping = False
         reason = ts.getConvergedReason()
         if reason < 0:
             hist = snes.getConvergenceHistory()[0] if snes.getConvergenceHistory() else []
