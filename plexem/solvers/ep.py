@@ -42,11 +42,11 @@ last stage (t_n + dt, U_n+1), which b[1] = 0 and the absence of a later stage ne
 While ``run`` steps an ars111 TS the callbacks recognise them by their time (t_n, resp.
 t_n + dt, against TSGetTime = t_n) and return zeros: the step is bitwise unchanged
 (tests/test_ep.py) and costs two evaluations less.  Newton starts from the explicit Euler
-predictor U_n + dt G(t_n, U_n) (ars111; -ep_initial_guess previous keeps PETSc's U_n).  Reusing the Jacobian and
-preconditioner between Newton iterations and steps is PETSc's -ep_snes_lag_jacobian /
--ep_snes_lag_preconditioner (with ..._persists); the residual is always exact, so the
-|F|_inf test stays honest.  A lagged Jacobian is rebuilt by ``run`` when dt or the
-deformation changes.
+predictor U_n + dt G(t_n, U_n) (ars111; -ep_initial_guess previous keeps PETSc's U_n).
+Reusing the Jacobian and preconditioner between Newton iterations and steps is PETSc's
+-ep_snes_lag_jacobian / -ep_snes_lag_preconditioner (with ..._persists); the residual is
+always exact, so the |F|_inf test stays honest.  A lagged Jacobian is rebuilt by ``run``
+when dt or the deformation changes.
 
 Options (prefix ep_, plus PETSc's own -ep_ts_*, -ep_snes_*, -ep_ksp_*, -ep_pc_*):
   -ep_mass consistent|lumped       mass of v in the I-function
