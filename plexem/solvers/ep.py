@@ -31,7 +31,9 @@ with exactly that sparsity (v rows couple to v columns only, n and xi rows are d
 reference slab: 1.1 ms instead of 22.7).  The residual is M vdot + K0 v + R1(v), where
 R1(v) = int (D1 v + D2 v^2) J C^-1 grad v . grad w is integrated at the same Gauss points as
 the generic form by a compiled loop over precomputed per-point tensors (P = w det J invJ
-(J C^-1) invJ^T, six numbers per point); with D1 = D2 = 0 the residual is two MatMults.  The
+(J C^-1) invJ^T, six numbers per point), sum-factorised over the tensor-product Q1 basis and
+Gauss rule (half the work of the direct tabulation: 2.9 ms instead of 5.3 per evaluation on
+the reference slab); with D1 = D2 = 0 the residual is two MatMults.  The
 v-block Jacobian shift M + K0 + dR1/dv is assembled by a compiled loop straight into the CSR
 values (rows owned by other ranks through MatSetValuesLocal); -ep_jacobian_assembly generic
 uses the generic Form instead.  Both equal the generic assembly to round-off
@@ -62,6 +64,7 @@ from mpi4py import MPI
 
 from plexem import options
 from plexem.fem.assembly import Aux, Form
+from plexem.fem.reference import XI_NODES, gauss_1d
 from plexem.fem.space import Field, FunctionSpace
 from plexem.fem.standard import mass_first_jacobian, unit_source_first
 from plexem.mesh._bulk import range_offsets
@@ -116,39 +119,81 @@ def _point_tensors(invj, wdet, F, per_point, out):
                 out[c, q, k] = w * (T[i, 0] * g[j, 0] + T[i, 1] * g[j, 1] + T[i, 2] * g[j, 2])
 
 
-@numba.njit(cache=True, fastmath=True)
-def _nonlinear_residual(cell_dofs, tab, ptens, d1, d2, vloc, rloc):
-    """rloc += int (d1 v + d2 v^2) (J C^-1 grad v) . grad w over every cell (Q1, scalar).
+@numba.njit(inline="always")
+def _line(bd, u0, u1):
+    """The 1D linear interpolant of nodal values (u0, u1) at the two Gauss points, and its
+    (constant) derivative; bd = (b[0, 0], b[0, 1], b[1, 0], b[1, 1], d[0], d[1]) with
+    b[p, a] = phi_a(x_p), d[a] = phi_a'."""
+    return bd[0] * u0 + bd[1] * u1, bd[2] * u0 + bd[3] * u1, bd[4] * u0 + bd[5] * u1
 
-    tab[q] = (phi, dphi/dxi_0, dphi/dxi_1, dphi/dxi_2) at Gauss point q (4 x 8); ptens: the
+
+@numba.njit(inline="always")
+def _line_t(bd, w0, w1, wd):
+    """The transpose of _line: weights at the two points and on the derivative -> nodes."""
+    return bd[0] * w0 + bd[2] * w1 + bd[4] * wd, bd[1] * w0 + bd[3] * w1 + bd[5] * wd
+
+
+@numba.njit(cache=True, fastmath=True)
+def _nonlinear_residual(cell_dofs, lex, bd, ptens, d1, d2, vloc, rloc):
+    """rloc += int (d1 v + d2 v^2) (J C^-1 grad v) . grad w over every cell (Q1, scalar) on
+    the 2 x 2 x 2 Gauss rule, by sum factorisation: Q1 and the rule are tensor products, so
+    v and its reference gradient at the 8 points come from 1D interpolation along x, y, z
+    (_line), and d phi / d xi_k does not vary along xi_k, so each flux component is summed
+    along its own direction before the transposed passes (_line_t).  Same integral as the
+    direct 8 x 8 tabulation (to round-off), half the work.
+
+    lex[a + 2 b + 4 c]: the cell's node at reference corner (a, b, c); Gauss point
+    p + 2 q + 4 r sits at (x_p, x_q, x_r) (plexem.fem.reference.gauss_hex); ptens: the
     per-point tensors of _point_tensors."""
     nc = cell_dofs.shape[0]
-    nq = tab.shape[0]
-    ve = np.empty(8)
-    re = np.empty(8)
-    for c in range(nc):
+    u = np.empty(8)   # nodal values (lexicographic), then the cell's residual
+    vq = np.empty(8)  # v at the points
+    gx = np.empty(4)  # d v / d xi_0 at (q, r) as q + 2 r; gy at (p, r): p + 2 r; gz: p + 2 q
+    gy = np.empty(4)
+    gz = np.empty(4)
+    sx = np.empty(4)  # flux components summed along their direction, indexed as gx, gy, gz
+    sy = np.empty(4)
+    sz = np.empty(4)
+    for cell in range(nc):
+        dofs = cell_dofs[cell]
+        for k in range(8):
+            u[k] = vloc[dofs[lex[k]]]
+        for c in range(2):  # x-lines of the face z = c, then y-lines of their results
+            x00, x10, xd0 = _line(bd, u[4 * c], u[4 * c + 1])
+            x01, x11, xd1 = _line(bd, u[4 * c + 2], u[4 * c + 3])
+            y00, y01, yd0 = _line(bd, x00, x01)
+            y10, y11, yd1 = _line(bd, x10, x11)
+            z0, z1, _ = _line(bd, xd0, xd1)
+            if c == 0:
+                a00, a10, a01, a11, ay0, ay1, az0, az1 = y00, y10, y01, y11, yd0, yd1, z0, z1
+            else:  # z-lines between the two faces
+                for k, (lo, hi) in enumerate(((a00, y00), (a10, y10), (a01, y01), (a11, y11))):
+                    vq[k], vq[4 + k], gz[k] = _line(bd, lo, hi)
+                gy[0], gy[2], _ = _line(bd, ay0, yd0)
+                gy[1], gy[3], _ = _line(bd, ay1, yd1)
+                gx[0], gx[2], _ = _line(bd, az0, z0)
+                gx[1], gx[3], _ = _line(bd, az1, z1)
+        for k in range(4):
+            sx[k] = 0.0
+            sy[k] = 0.0
+            sz[k] = 0.0
+        pt = ptens[cell]
         for i in range(8):
-            ve[i] = vloc[cell_dofs[c, i]]
-            re[i] = 0.0
-        for q in range(nq):
-            t = tab[q]
-            vq = 0.0
-            g0 = 0.0
-            g1 = 0.0
-            g2 = 0.0
-            for i in range(8):
-                vq += t[0, i] * ve[i]
-                g0 += t[1, i] * ve[i]
-                g1 += t[2, i] * ve[i]
-                g2 += t[3, i] * ve[i]
-            a = (d1 + d2 * vq) * vq
-            s0 = a * (ptens[c, q, 0] * g0 + ptens[c, q, 3] * g1 + ptens[c, q, 4] * g2)
-            s1 = a * (ptens[c, q, 3] * g0 + ptens[c, q, 1] * g1 + ptens[c, q, 5] * g2)
-            s2 = a * (ptens[c, q, 4] * g0 + ptens[c, q, 5] * g1 + ptens[c, q, 2] * g2)
-            for i in range(8):
-                re[i] += t[1, i] * s0 + t[2, i] * s1 + t[3, i] * s2
-        for i in range(8):
-            rloc[cell_dofs[c, i]] += re[i]
+            p, q, r = i & 1, (i >> 1) & 1, i >> 2
+            g0, g1, g2 = gx[q + 2 * r], gy[p + 2 * r], gz[p + 2 * q]
+            a = (d1 + d2 * vq[i]) * vq[i]
+            sx[q + 2 * r] += a * (pt[i, 0] * g0 + pt[i, 3] * g1 + pt[i, 4] * g2)
+            sy[p + 2 * r] += a * (pt[i, 3] * g0 + pt[i, 1] * g1 + pt[i, 5] * g2)
+            sz[p + 2 * q] += a * (pt[i, 4] * g0 + pt[i, 5] * g1 + pt[i, 2] * g2)
+        for c in range(2):  # transposed z-lines onto the face z = c, then y- and x-lines
+            bz0, bz1, dz = bd[c], bd[2 + c], bd[4 + c]
+            w0, w1 = _line_t(bd, dz * sz[0], dz * sz[2], bz0 * sy[0] + bz1 * sy[2])
+            v0, v1 = _line_t(bd, dz * sz[1], dz * sz[3], bz0 * sy[1] + bz1 * sy[3])
+            e0, e1 = _line_t(bd, bz0 * sx[0] + bz1 * sx[2], bz0 * sx[1] + bz1 * sx[3], 0.0)
+            u[4 * c], u[4 * c + 1] = _line_t(bd, w0, v0, e0)
+            u[4 * c + 2], u[4 * c + 3] = _line_t(bd, w1, v1, e1)
+        for k in range(8):
+            rloc[dofs[lex[k]]] += u[k]
 
 
 _MISSING = -(2 ** 62)
@@ -272,6 +317,20 @@ def _nodal_reactions(state, rates, kk, ka, out):
         out[i, 0] = karma.reaction(v, n, kk) * rates[i, 0]
         out[i, 1] = karma.recovery(v, n, kk) * rates[i, 1]
         out[i, 2] = activation.shortening_rate(xi, n, ka) * rates[i, 2]
+
+
+def _sum_factorisation_tables(quadrature):
+    """(lex, bd) of _nonlinear_residual for the 2-point tensor Gauss rule on the Q1 hex."""
+    if quadrature.order != 2:
+        raise ValueError(f"the EP residual loop needs the 2-point Gauss rule, got "
+                         f"{quadrature.order} points per direction")
+    corners = (XI_NODES + 1) / 2  # 0 or 1 per direction
+    lex = np.argsort(corners @ np.array([1, 2, 4])).astype(np.int64)
+    x = gauss_1d(2)[0]
+    assert np.allclose(quadrature.points, [[x[k & 1], x[(k >> 1) & 1], x[k >> 2]]
+                                           for k in range(8)]), "unexpected Gauss point order"
+    b = (1 + x[:, None] * np.array([-1.0, 1.0])) / 2  # b[p, a] = phi_a(x_p) in 1D
+    return lex, (b[0, 0], b[0, 1], b[1, 0], b[1, 1], -0.5, 0.5)
 
 
 class EPSolver:
@@ -446,6 +505,7 @@ class EPSolver:
             q = self.form.quadrature
             self._tab = np.ascontiguousarray(np.concatenate(
                 [q.phi[:, None, :], q.dphi.transpose(0, 2, 1)], axis=1))
+            self._lex, self._line_tables = _sum_factorisation_tables(q)
             self._ptens = np.empty(g.wdet.shape + (6,))
             _point_tensors(g.invj, g.wdet, F, self._deformation_per_point, self._ptens)
 
@@ -544,7 +604,7 @@ class EPSolver:
             vs = self.vspace
             vs.global_to_local(v, self._vloc)
             self._rloc.zeroEntries()
-            _nonlinear_residual(vs.cell_dofs, self._tab, self._ptens,
+            _nonlinear_residual(vs.cell_dofs, self._lex, self._line_tables, self._ptens,
                                 self.constants[I_D1], self.constants[I_D2],
                                 self._vloc.getArray(readonly=True), self._rloc.getArray())
             vs.local_to_global(self._rloc, self._rv, add=True)
