@@ -32,10 +32,10 @@ reference slab: 1.1 ms instead of 22.7).  The residual is M vdot + K0 v + R1(v),
 R1(v) = int (D1 v + D2 v^2) J C^-1 grad v . grad w is integrated at the same Gauss points as
 the generic form by a compiled loop over precomputed per-point tensors (P = w det J invJ
 (J C^-1) invJ^T, six numbers per point), sum-factorised over the tensor-product Q1 basis and
-Gauss rule (half the work of the direct tabulation: 2.9 ms instead of 5.3 per evaluation on
-the reference slab); with D1 = D2 = 0 the residual is two MatMults.  The
-v-block Jacobian shift M + K0 + dR1/dv is assembled by a compiled loop straight into the CSR
-values (rows owned by other ranks through MatSetValuesLocal); -ep_jacobian_assembly generic
+Gauss rule (measured on the reference slab, same conditions: 6.3 ms CPU per evaluation
+against 11.5 for the direct 8 x 8 tabulation); with D1 = D2 = 0 the residual is two MatMults.
+The v-block Jacobian shift M + K0 + dR1/dv is assembled by a compiled loop straight into the
+CSR values (rows owned by other ranks through MatSetValuesLocal); -ep_jacobian_assembly generic
 uses the generic Form instead.  Both equal the generic assembly to round-off
 (tests/test_ep.py).  PETSc's ARKIMEX makes two calls per ars111 step whose results have
 weight zero in the scheme: the I-function at the explicit first stage (t_n, U_n, Udot = 0),
