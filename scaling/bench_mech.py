@@ -1,16 +1,21 @@
 """Mechanics benchmark (issue 4): active contraction of a unit cube, 1 or P ranks.
 
-    python scaling/bench_mech.py -options_file run/mech.opts -n 16 -output_dir DIR \
-        [-sizes 8,16,32] [-xi -0.1]
-    mpirun -n 2 python scaling/bench_mech.py -options_file run/mech.opts -n 16 -output_dir DIR
+    python scaling/bench_mech.py -n 16 -output_dir DIR [-options_file run/mech.opts] \
+        [-sizes 8,16,32] [-xi -0.1] [-beam_faces 110,11,11 | -beam_faces 0]
+    mpirun -n 2 python scaling/bench_mech.py -n 16 -output_dir DIR
 
 The cube [0,1]^3 with n^3 hexahedra, u.n = 0 on x = 0, y = 0, z = 0, f0 = x, s0 = y, a
-uniform xi (-0.1) applied from rest, Holzapfel-Ogden, the solver of run/mech.opts (or any
+uniform xi (-0.1) applied from rest, Holzapfel-Ogden, the solver of run/mech_cholesky.opts
+(MUMPS LDL^T; the default when no -options_file is given) or of any options file (or any
 -mech_* options given).  For each size (``-sizes``, default n only): Newton iterations
 (load steps included), Krylov iterations per Newton iteration, seconds per Newton
 iteration, the residual and Jacobian assembly seconds per Newton iteration, peak memory;
 the Krylov growth factor between successive sizes is reported as
 ``ksp_growth_per_halving`` (ratio of ksp_per_newton, scaled to a halving of h).
+The second anchor, the community cantilever of run/beam.opts (10 x 1 x 1 mm, Guccione,
+clamped at x = 0, follower pressure 0.004 kPa on z = 0), is solved with the same solver
+options on a ``-beam_faces`` grid (default 110 x 11 x 11 hexahedra, 61,263 dofs, beside
+fenics-pulse's 64,000; 0 skips it) and reported under ``beam``.
 Writes DIR/bench.json and prints a table.  A benchmark, not a test.
 """
 
@@ -24,6 +29,11 @@ import numpy as np
 
 from plexem.petsc import init
 
+if "-options_file" not in sys.argv:
+    # The default solver: MUMPS LDL^T (the active cube's Jacobian is symmetric).
+    # (first, so options on the command line win)
+    sys.argv[1:1] = ["-options_file",
+                     os.path.join(os.path.dirname(__file__), "..", "run", "mech_cholesky.opts")]
 PETSc = init(sys.argv)
 
 from plexem import options  # noqa: E402
@@ -37,7 +47,7 @@ def case(n, xi):
     mesh = create_box((n, n, n), (0, 0, 0), (1, 1, 1))
     fibres = np.tile(np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1], (mesh.num_cells, 1))
     bcs = [BoundaryCondition("normal", lab) for lab in ("xmin", "ymin", "zmin")]
-    ms = MechanicsSolver(mesh, fibres, bcs, material="holzapfel_ogden")
+    ms = MechanicsSolver(mesh, fibres, bcs)  # Holzapfel-Ogden unless -mech_material
     ms.set_activation(np.full(mesh.num_vertices, xi))
     setup = time.perf_counter() - t0
     timers = {"residual": 0.0, "jacobian": 0.0}
@@ -78,6 +88,37 @@ def case(n, xi):
     }
 
 
+def beam_case(faces):
+    """The cantilever of run/beam.opts on a faces[0] x faces[1] x faces[2] grid."""
+    from plexem.experiments.beam import TIP
+    from plexem.fem.probes import Probes
+
+    comm = PETSc.COMM_WORLD.tompi4py()
+    db = PETSc.Options()
+    cholesky = db.getString("mech_pc_type", "") == "cholesky"
+    if cholesky:  # a follower pressure makes the Jacobian non-symmetric: LU, same options
+        db.setValue("mech_pc_type", "lu")
+    mesh = create_box(tuple(faces), (0, 0, 0), (10, 1, 1))
+    fibres = np.tile(np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1], (mesh.num_cells, 1))
+    bcs = [BoundaryCondition("dirichlet", "xmin"), BoundaryCondition("pressure", "zmin", 0.004)]
+    ms = MechanicsSolver(mesh, fibres, bcs, material="guccione", active="none",
+                         material_values={"C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0})
+    comm.Barrier()
+    t0 = time.perf_counter()
+    newton = ms.solve()
+    comm.Barrier()
+    solve = time.perf_counter() - t0
+    tip = Probes(mesh, np.array([TIP])).evaluate(ms.displacement())[0] + np.array(TIP)
+    if cholesky:
+        db.setValue("mech_pc_type", "cholesky")
+    return {"faces": list(faces), "dofs": ms.solution.getSize(), "newton_iterations": newton,
+            "load_steps": len(ms.newton_iterations), "solve_s": solve,
+            "seconds_per_newton": solve / max(newton, 1),
+            "ksp_per_newton": int(sum(ms.ksp_iterations)) / max(newton, 1),
+            "tip_position": tip.tolist(), "reference_seconds_per_newton": 4.0,
+            "reference": "fenics-pulse, Taylor-Hood P2-P1 tetrahedra, MUMPS, 64,000 dofs"}
+
+
 def _max():
     from mpi4py import MPI
     return MPI.MAX
@@ -88,14 +129,20 @@ def main():
     sizes = options.get_int_list("sizes", [n], minimum=2)
     xi = options.get_real("xi", -0.1)
     out = options.get_string("output_dir", "output/bench_mech")
+    beam_faces = options.get_int_list("beam_faces", [110, 11, 11], minimum=0)
+    if beam_faces != [0] and (len(beam_faces) != 3 or min(beam_faces) < 1):
+        raise options.OptionError(f"-beam_faces: expected three positive integers or 0, "
+                                  f"got {beam_faces}")
     comm = PETSc.COMM_WORLD.tompi4py()
     results = [case(s, xi) for s in sizes]
+    beam = beam_case(beam_faces) if min(beam_faces) > 0 else None
     for a, b in zip(results, results[1:]):
         ratio = b["ksp_per_newton"] / max(a["ksp_per_newton"], 1e-300)
         b["ksp_growth_per_halving"] = ratio ** (np.log(2) / np.log(b["n"] / a["n"]))
     summary = dict(results[0])
     summary.update({"ranks": comm.size, "cases": results,
-                    "target_seconds_per_newton_16": 0.3, "reference_newton_iterations": 21})
+                    "target_seconds_per_newton_16": 0.3, "reference_newton_iterations": 21,
+                    "beam": beam})
     options.check_unused()
     if comm.rank == 0:
         os.makedirs(out, exist_ok=True)
@@ -109,6 +156,10 @@ def main():
                   f"{r['assembly_seconds_per_newton']:>8.3f} "
                   f"{r.get('ksp_growth_per_halving', float('nan')):>7.2f} "
                   f"{r['peak_rss_mb']:>7.0f}")
+        if beam is not None:
+            print(f"beam {'x'.join(map(str, beam['faces']))}: {beam['dofs']} dofs, "
+                  f"{beam['newton_iterations']} Newton, {beam['ksp_per_newton']:.1f} ksp/N, "
+                  f"{beam['seconds_per_newton']:.3f} s/N (fenics-pulse: 4 s/N at 64,000 dofs)")
         print(f"written {os.path.join(out, 'bench.json')}")
 
 

@@ -183,6 +183,17 @@ class MechanicsSolver(NonlinearSolver):
         base.update(defaults or {})
         super().__init__(form, prefix, base)
         pc = self.snes.getKSP().getPC()
+        # The Jacobian is symmetric for the two-field u-p method of a hyperelastic law with
+        # conservative loads; a follower pressure (and the three-field method, whose
+        # pressure rows and columns differ) make it non-symmetric.
+        self.symmetric_jacobian = self.formulation == "two_field" and \
+            not any(bc.kind == "pressure" for bc in self.bcs)
+        if pc.getType() == "cholesky" and not self.symmetric_jacobian:
+            raise MechanicsError(
+                f"-{prefix}pc_type cholesky needs a symmetric Jacobian, and this one is not "
+                f"(formulation {self.formulation}"
+                f"{', follower pressure' if self.formulation == 'two_field' else ''}): "
+                f"use -{prefix}pc_type lu (run/mech_direct.opts)")
         if pc.getType() in ("lu", "cholesky") and \
                 not PETSc.Options().hasName(prefix + "pc_factor_mat_solver_type"):
             # PETSc's own LU has no pivoting for the zero pressure block: MUMPS by default.
@@ -396,7 +407,9 @@ class MechanicsSolver(NonlinearSolver):
         """Solve for the full loads, in ``-mech_load_steps`` steps from the last solution,
         halving a step that fails (Newton divergence or an inverted element) up to
         ``-mech_max_step_cuts`` times; raises SolverDivergedError naming step, factor and
-        residual history.  Returns the total Newton iterations."""
+        residual history.  Returns the total Newton iterations, those of failed attempts
+        included (``newton_iterations``: per converged step; ``failed_newton_iterations``:
+        per failed attempt)."""
         steps = self.load_steps
         start = self._last_good_factor if self._last_good_factor < 1.0 else 0.0
         if start == 0.0 and steps == 1:
@@ -411,6 +424,7 @@ class MechanicsSolver(NonlinearSolver):
         # a continuation; a step that failed restarts from the last converged state.
         converged = [(lam_prev, good)]
         self.newton_iterations = []
+        self.failed_newton_iterations = []
         self.ksp_iterations = []
         queue = list(targets)
         cuts = 0
@@ -434,6 +448,11 @@ class MechanicsSolver(NonlinearSolver):
                 lam_prev = lam
                 cuts = 0
             except SolverDivergedError as err:
+                # The iterations of a failed attempt are spent too: they count.
+                failed = self.snes.getIterationNumber()
+                self.failed_newton_iterations.append(failed)
+                self.ksp_iterations.append(self.snes.getLinearSolveIterations())
+                total += failed
                 cuts += 1
                 good.copy(self.solution)
                 if cuts > self.max_step_cuts:
