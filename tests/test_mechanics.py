@@ -1,11 +1,15 @@
 """Incompressible active-strain mechanics (three-field, Pi condensed): pointwise laws,
-rest state, objectivity, patch test, Taylor tests, active contraction, 1 vs 2 ranks."""
+rest state, objectivity, patch test, Taylor tests, active contraction, 1 vs 2 ranks; u.n = g
+on curved faces (the nodal change of basis of plexem.fem.frames); the ring MMS."""
 
+import numba
 import numpy as np
 import pytest
 from helpers import petsc_options
+from mpi4py import MPI
 from petsc4py import PETSc
 
+from plexem.fem.assembly import Form
 from plexem.fem.codegen import specialise
 from plexem.fem.taylor import taylor_test
 from plexem.mesh.build import create_box
@@ -287,12 +291,12 @@ def test_inverting_load_cuts_steps_then_fails_clearly():
 
 
 def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
-    """The paper's first test (run/mms_ring.opts) with a neo-Hookean law, 3 levels
-    (80, 640, 4864 cells): u converges at rate 1 in H1 (Q1); Pi and p in L2 at least at
-    rate 1, the paper's estimate (measured: Pi 1.17, p 1.96, i.e. faster on these
-    meshes).  With the paper's Holzapfel-Ogden
-    parameters the exact stress reaches 1e8 kPa (L2 norm 1.5e6) and these levels are
-    pre-asymptotic: see the issue notes."""
+    """The paper's first test (run/mms_ring.opts: u.n = u_exact.n on the curved faces by the
+    rotated basis, the exact traction elsewhere in the load vector, u = u_exact on a key)
+    with a neo-Hookean law, 3 levels (80, 640, 4864 cells): rate 1 for Pi, p in L2 and u
+    in H1 (measured: Pi 1.02, p 1.18, u 1.03; errors 2.9e-2, 4.1e-3, 1.7e-2 on 80 cells).
+    With the paper's Holzapfel-Ogden parameters the exact stress reaches 2e8 kPa and these
+    levels are pre-asymptotic (test_holzapfel_ogden_exact_stress_is_unresolved)."""
     from helpers import run_plexem, summary
 
     out = tmp_path / "mms"
@@ -302,8 +306,9 @@ def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
     s = summary(out)
     assert len(s["h"]) == 3
     assert abs(s["rate_u_h1"] - 1) < 0.1, s
-    assert s["rate_pi_l2"] > 0.9, s
-    assert s["rate_p_l2"] > 0.9, s
+    assert abs(s["rate_pi_l2"] - 1) < 0.1, s
+    assert s["rate_p_l2"] > 0.9, s  # 1.18: slightly faster on these meshes
+    assert "u.n = u_exact.n" in s["boundary_conditions"]
     assert (out / "mms_ring_errors.png").exists()
 
 
@@ -355,3 +360,247 @@ def test_cantilever_tip_converges_under_refinement(tmp_path):
     steps = np.linalg.norm(np.diff(tips, axis=0), axis=1)
     assert steps[1] < 0.5 * steps[0], tips
     assert (out / "beam.xdmf").exists()
+
+
+# -- u.n = g on curved boundary parts (plexem.fem.frames) -------------------------------------
+def _ring(comm=None):
+    from plexem.mesh.ring import create_ring
+
+    return create_ring(size=0.125, comm=comm)
+
+
+def _pin(mesh, point=(0.5, 0.0, 0.0)):
+    """Label 'pin' on the ring vertex at ``point``: with u.n on the curved faces only, the
+    rigid translation along y and rotation about y would be free."""
+    from plexem.mesh.build import label_points
+
+    near = np.flatnonzero(np.linalg.norm(mesh.coordinates - np.asarray(point), axis=1) < 1e-9)
+    label_points(mesh.dm, "pin", near + mesh.vstart)
+
+
+def _ring_fibres(mesh):
+    from plexem.physics.mechanics_mms import ring_frame
+
+    return ring_frame(mesh.coordinates[mesh.cell_vertices].mean(axis=1))
+
+
+def _normal_error(ms, label, g):
+    """max |u.n - g| over the vertices of ``label`` (n the vertex normal), all ranks."""
+    from plexem.fem.frames import vertex_normals
+
+    mesh = ms.mesh
+    v, n = vertex_normals(mesh, label)
+    u = ms.displacement()
+    x = mesh.coordinates[v]
+    err = np.abs(np.einsum("ij,ij->i", u[v], n) - g(x, n)) if len(v) else np.zeros(1)
+    return mesh.comm.allreduce(float(err.max()), op=MPI.MAX)
+
+
+@numba.njit(cache=True)
+def _constant_stress_load(u, gu, a, ga, x, k, f0, f1):
+    # L[v] = int P : grad v for a constant P (k, row-major): the traction P N on every face.
+    for c in range(f0.shape[0]):
+        f0[c] = 0.0
+        for d in range(3):
+            f1[c, d] = k[3 * c + d] if c < 3 else 0.0
+
+
+@pytest.mark.parallel
+def test_normal_condition_on_curved_faces_reproduces_a_homogeneous_deformation():
+    """Patch test on the ring: u.n = (F0 - I)X.n on the curved faces and on the bottom
+    (they meet at edges), the rest of the traction P(F0) N in the load vector int P : grad v,
+    one vertex pinned: the solution is the homogeneous isochoric deformation F0 (nodes,
+    p = 0), and u.n = g holds to round-off at every constrained vertex."""
+    F0 = np.array([[1.1, 0.05, 0.0], [0.0, 1 / np.sqrt(1.1), 0.0],
+                   [0.02, 0.0, 1 / np.sqrt(1.1)]])  # det 1
+
+    def exact(x):
+        return x @ (F0 - np.eye(3)).T
+
+    def g(x, n):
+        return np.einsum("ij,ij->i", exact(x), n)
+
+    mesh = _ring()
+    _pin(mesh)
+    bcs = [BoundaryCondition("normal", lab, value=g) for lab in ("inner", "outer", "bottom")]
+    bcs.append(BoundaryCondition("dirichlet", "pin", value=exact))
+    holder = {}
+
+    def loads(factor):
+        vec = holder["load"].copy()
+        vec.scale(factor)
+        return vec
+
+    with petsc_options(**TIGHT):
+        ms = MechanicsSolver(mesh, _ring_fibres(mesh), bcs, material="neo_hookean", loads=loads)
+        a = np.zeros(he.NAUX)
+        a[he.A_FRAME:he.A_FRAME + 9] = FRAME
+        G = np.zeros((3, 3))
+        ms.stress_residual(F0, a, np.zeros(3), ms.constants, G, np.zeros(he.WORK_SIZE))
+        P = G @ np.linalg.inv(F0).T
+        holder["load"] = ms.space.create_global_vec()
+        Form(ms.space, _constant_stress_load, None, constants=P.ravel()).assemble_residual(
+            ms.solution, holder["load"])
+        ms.solve()
+    assert mesh.comm.allreduce(len(ms.space.frame_dofs)) > 0  # curved: a change of basis
+    u = ms.displacement()
+    assert np.abs(u - exact(mesh.coordinates)).max() < 1e-10
+    assert np.abs(ms.pressure()).max() < 1e-9
+    for lab in ("inner", "outer", "bottom"):
+        assert _normal_error(ms, lab, g) < 1e-14
+
+
+@pytest.mark.parallel
+def test_inflated_ring_with_normal_conditions_agrees_on_one_and_two_ranks():
+    """u.n = 0.01 on the inner face, u.n = 0 on the bottom, traction-free elsewhere
+    (Holzapfel-Ogden, the ring's fibres): the constraints hold to round-off at the converged
+    state and the nodal displacements on this communicator equal the one-rank ones."""
+    def g_inner(x, n):
+        return np.full(len(x), 0.01)
+
+    def solve(c):
+        mesh = _ring(c)
+        _pin(mesh)
+        bcs = [BoundaryCondition("normal", "inner", value=g_inner),
+               BoundaryCondition("normal", "bottom"),
+               BoundaryCondition("dirichlet", "pin", components=(2,))]
+        with petsc_options(**TIGHT, mech_load_steps=2):
+            ms = MechanicsSolver(mesh, _ring_fibres(mesh), bcs)
+            ms.solve()
+        assert _normal_error(ms, "inner", g_inner) < 1e-14
+        assert _normal_error(ms, "bottom", lambda x, n: np.zeros(len(x))) < 1e-14
+        return mesh.coordinates, ms.displacement()
+
+    x, u = solve(PETSc.COMM_WORLD)
+    xs, us = solve(PETSc.COMM_SELF)
+    key = {tuple(np.round(p, 9)): i for i, p in enumerate(xs)}
+    idx = np.array([key[tuple(np.round(p, 9))] for p in x])
+    assert np.abs(u - us[idx]).max() < 1e-9
+    assert np.abs(us).max() > 5e-3  # it did deform
+
+
+@pytest.mark.parallel
+@pytest.mark.parametrize("formulation", FORMULATIONS)
+def test_jacobian_taylor_slope_two_with_normal_conditions(formulation):
+    """The Jacobian P^T A P in the rotated basis (u.n on the curved faces, a follower
+    pressure on top, Robin springs on the bottom), at a random state: slope 2."""
+    mesh = _ring()
+    bcs = [BoundaryCondition("normal", "inner", value=lambda x, n: 0.01 * x[:, 1]),
+           BoundaryCondition("normal", "outer"),
+           BoundaryCondition("pressure", "top", 0.3),
+           BoundaryCondition("robin", "bottom", 0.7)]
+    ms = MechanicsSolver(mesh, _ring_fibres(mesh), bcs, formulation=formulation)
+    ms._update_loads()
+    rng = np.random.default_rng(5 + mesh.comm.rank)
+    u = ms.space.interpolate({
+        "displacement": lambda x: 0.02 * np.sin(5 * x + np.array([0.3, 1.1, 2.0])),
+        "pressure": lambda x: 0.2 * np.cos(4 * x[:, 0])})
+    du = u.duplicate()
+    du.setArray(rng.standard_normal(du.getLocalSize()))
+
+    def residual(x, r):
+        ms._residual(ms.snes, x, r)
+
+    def jacobian(x, _):
+        return ms.form.assemble_jacobian(x, ms.matrix)
+
+    _, err, slopes, _ = taylor_test(residual, jacobian, u, du)
+    assert slopes.min() > 1.9, slopes
+
+
+@pytest.mark.parallel
+def test_rigid_body_modes_follow_the_rotated_basis():
+    """With u.n = 0 on the curved faces only, the translation along y and the rotation
+    about y stay admissible: in the rotated basis (the near-null space of GAMG) they are in
+    the kernel of the Jacobian at rest; the other modes are not."""
+    mesh = _ring()
+    bcs = [BoundaryCondition("normal", "inner"), BoundaryCondition("normal", "outer")]
+    ms = MechanicsSolver(mesh, _ring_fibres(mesh), bcs, material="neo_hookean")
+    A = ms.form.assemble_jacobian(ms.solution, ms.matrix)
+    comp = ms._owned_field_marks()
+    rows = np.flatnonzero(comp < 3)
+    out = []
+    for m in ms._rigid_body_modes(comp):
+        v = ms.solution.duplicate()
+        v.zeroEntries()
+        v.getArray()[rows] = m
+        w = v.duplicate()
+        A.mult(v, w)
+        out.append(w.norm() / (A.norm(PETSc.NormType.NORM_INFINITY) * v.norm()))
+    # Modes: translations x, y, z; rotations in the xy, yz, zx planes (zx: about y).  The
+    # ring's gmsh file stores coordinates to about 1e-9, so its vertex normals are radial,
+    # and the rotation tangential, to that accuracy only.
+    assert out[1] < 1e-13 and out[5] < 1e-8, out
+    assert min(out[0], out[2], out[3], out[4]) > 1e-3, out
+
+
+def test_frames_combine_conditions_and_reject_nearly_parallel_ones():
+    """plexem.fem.frames.Frames: a Dirichlet axis and two normals give a full frame whose
+    constrained components reproduce every n_i.u = g_i; a repeated normal is dropped; two
+    normals 2 degrees apart are an error naming both conditions."""
+    from plexem.fem.frames import Frames
+
+    x = np.zeros((1, 3))
+    names = {0: "A", 1: "B", 2: "C"}
+    n1 = np.array([0.6, 0.0, 0.8])
+    n2 = np.array([0.0, 0.6, 0.8])
+    cons = [[(np.eye(3)[0], (0, 0)), (n1, (1, "n")), (n2, (2, "n"))]]
+    fr = Frames(np.array([0]), cons, x, names)
+    assert fr.k.tolist() == [3]
+    q = fr.q[0]
+    assert np.abs(q @ q.T - np.eye(3)).max() < 1e-14
+    g = np.array([[0.1, -0.2, 0.3]])
+    u = q.T @ fr.frame_values(g)[0]
+    assert np.abs(np.array([u[0], n1 @ u, n2 @ u]) - g[0]).max() < 1e-14
+    fr = Frames(np.array([0]), [[(n1, (1, "n")), (n1.copy(), (2, "n"))]], x, names)
+    assert fr.k.tolist() == [1] and np.abs(fr.q[0, 0] - n1).max() < 1e-15
+    c, s = np.cos(np.radians(2)), np.sin(np.radians(2))
+    with pytest.raises(ValueError, match="'C' and B.*nearly the same direction"):
+        tilted = np.array([0.6 * c - 0.8 * s, 0.0, 0.6 * s + 0.8 * c])
+        Frames(np.array([0]), [[(n1, (1, "n")), (tilted, (2, "n"))]], x, names)
+
+
+def test_normal_condition_on_a_label_off_the_boundary_is_reported_clearly():
+    from plexem.mesh.build import label_points
+    from plexem.mesh.core import MeshError
+
+    mesh = _box(2)
+    with pytest.raises(MeshError, match="boundary label 'nowhere' is not in the mesh"):
+        MechanicsSolver(mesh, _fibres(mesh), [BoundaryCondition("normal", "nowhere")])
+    fstart, fend = mesh.dm.getHeightStratum(1)
+    interior = [f for f in range(fstart, fend) if mesh.dm.getSupportSize(f) == 2]
+    label_points(mesh.dm, "middle", interior)
+    with pytest.raises(MeshError, match="'middle' marks faces that are not on the boundary"):
+        MechanicsSolver(mesh, _fibres(mesh), [BoundaryCondition("normal", "middle")])
+
+
+def test_holzapfel_ogden_exact_stress_is_unresolved():
+    """Why the paper's ring MMS with Holzapfel-Ogden shows no rate on affordable meshes: the
+    exact stress G(F_exact) along the x axis grows from about 2 kPa at r = 0.25 to about 2e8
+    kPa at r = 0.5 (radial sheet stretch 1 + 4 x^3 = 1.5, exp(b_s (I4s - 1)^2) = 1e7), by a
+    factor e every 1/230 cm at the outer radius: far below the finest level's h (0.016 cm
+    at 4864 cells).  For neo-Hookean the same solution's stress varies by 8 only."""
+    from plexem.physics import mechanics_mms as mms
+
+    xs = np.linspace(0.25, 0.5, 51)
+    for name, ratio, rate in (("holzapfel_ogden", 1e7, 200.0), ("neo_hookean", 10.0, 10.0)):
+        res, _ = _kernels(name)
+        k = _constants(name, 0.0)
+        a = np.concatenate([[0.0], FRAME])
+        G = np.zeros((3, 3))
+        res(np.eye(3), a, np.zeros(3), k, G, np.zeros(he.WORK_SIZE))
+        k[he.K_P_REF] = G[0, 0]
+        size = []
+        for x in xs:
+            p = np.array([x, 0.0, 0.0])
+            a[1:] = mms.ring_frame(p[None])[0]
+            gu = np.zeros((3, 3))
+            mms.exact_gradient(p, gu, 1.0)
+            res(np.eye(3) + gu, a, p, k, G, np.zeros(he.WORK_SIZE))
+            size.append(np.abs(G).max())
+        size = np.array(size)
+        slope = np.log(size[-1] / size[-2]) / (xs[-1] - xs[-2])
+        if name == "holzapfel_ogden":
+            assert size[-1] / size[0] > ratio and slope > rate, (size[[0, -1]], slope)
+        else:
+            assert size[-1] / size[0] < ratio and slope < rate, (size[[0, -1]], slope)

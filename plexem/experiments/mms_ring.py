@@ -2,13 +2,30 @@
 incompressible hyperelasticity to a manufactured solution on the ring.
 
 Passive Holzapfel-Ogden (any -mech_material), fibres circumferential about y and sheets
-radial; u = u_exact on the curved faces ``inner``/``outer`` (the paper prescribes only the
-normal displacement there; plexem's u.n = g is for planar faces, so the full exact
-displacement is prescribed, which leaves the rates' argument unchanged), the exact traction
-on ``top``/``bottom`` (in the load vector, see plexem.physics.mechanics_mms).  Refined
+radial.  Boundary conditions as in the paper: the normal displacement u.n = u_exact.n on the
+curved faces ``inner``/``outer`` (exactly, by the nodal change of basis of
+plexem.fem.frames; n is the discrete vertex normal, so the interpolant of u_exact satisfies
+the constraint), the exact traction P_exact N on ``top``/``bottom`` and the exact
+tangential traction on ``inner``/``outer``: both are in the one load vector
+L[v] = int P_exact : grad v of plexem.physics.mechanics_mms, whose boundary term is the
+traction on every face and, with v.n = 0 on the curved faces, only its tangential part there.
+These conditions alone leave the rigid translation along y free (an exact null space of the
+Jacobian) and the rotation about y determined only by the dead loads' moment (singular at
+rest): pinning one vertex was measured not to be enough (on 80, 640 and 4864 cells the
+discrete solution stayed a rotation of about 0.1 rad away, |u - u_h|_H1 = 0.10, 0.099,
+0.098, also when Newton starts from the interpolant, whose residual is 5e-4), so u = u_exact
+is prescribed on a key, the outer faces within 20 degrees of the +x axis (label ``key``;
+the same region on every level), and u.n = u_exact.n on the rest of the curved faces.
+Refined
 -mms_refinements times from -mesh_size; errors of Pi and p in L2 and of u in H1 (3^3 Gauss
 points), least-squares rates, mean Newton iterations, a PNG of error against dofs (the
 paper's Figure 2, right) and the finest fields in mms_ring.xdmf.
+
+-mms_amplitude s (default 1, the paper's) scales the manufactured displacement.  At s = 1 the
+radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden parameters,
+the exact stress grows from 2 kPa at r = 0.25 to 2e8 kPa at r = 0.5, by a factor e every
+0.004 cm there: meshes that resolve that (h << 0.004 cm) are far beyond these levels, so
+the errors are pre-asymptotic (tests/test_mechanics.py has the measured figures).
 """
 
 import numpy as np
@@ -18,6 +35,8 @@ from plexem.experiments.poisson import convergence_rate
 from plexem.fem.assembly import Aux, Form, integrate
 from plexem.fem.codegen import specialise
 from plexem.io.summary import write_summary
+from plexem.mesh.build import face_centroids, label_points
+from plexem.mesh.core import stratum
 from plexem.mesh.options import mesh_from_options
 from plexem.physics import mechanics_mms as mms
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
@@ -26,10 +45,37 @@ ENTRIES = ["load_residual", "error_stress_cell", "error_stress_point", "error_pr
            "error_displacement_h1"]
 
 
-def solve_level(mesh, material):
+# The key: the outer faces whose centroid is within this angle of the +x axis (the faces
+# spanning -18..18 degrees on every level of the ring meshes, 20 cells around at the start).
+KEY_DEGREES = 20.0
+
+
+
+
+def _label_key(mesh, name="key"):
+    """Label ``name`` on the outer faces within KEY_DEGREES of the +x axis."""
+    fstart, fend = mesh.dm.getHeightStratum(1)
+    faces = stratum(mesh.dm, "outer")
+    faces = faces[(faces >= fstart) & (faces < fend)]
+    c = face_centroids(mesh.dm, faces) if len(faces) else np.zeros((0, 3))
+    label_points(mesh.dm, name, faces[np.abs(np.degrees(np.arctan2(c[:, 2], c[:, 0])))
+                                      < KEY_DEGREES])
+
+
+def solve_level(mesh, material, amplitude=1.0):
+    """Solve one level; returns the solver, the MMS kernels and their constants (the
+    mechanics constants, then the amplitude), and the Newton iterations."""
     fibres = mms.ring_frame(mesh.coordinates[mesh.cell_vertices].mean(axis=1))
-    bcs = [BoundaryCondition("dirichlet", lab, value=mms.exact_displacement_numpy)
-           for lab in ("inner", "outer")]
+
+    def exact(x):
+        return mms.exact_displacement_numpy(x, amplitude)
+
+    def exact_normal(x, n):
+        return np.einsum("ij,ij->i", exact(x), n)
+
+    bcs = [BoundaryCondition("normal", lab, value=exact_normal) for lab in ("inner", "outer")]
+    _label_key(mesh)
+    bcs.append(BoundaryCondition("dirichlet", "key", value=exact))
     holder = {}
 
     def loads(factor):
@@ -40,7 +86,8 @@ def solve_level(mesh, material):
     ms = MechanicsSolver(mesh, fibres, bcs, material=material, loads=loads)
     kernels = dict(zip(ENTRIES, specialise(mms.KERNEL_TEMPLATE,
                                            {"stress_kernel": ms.stress_residual}, ENTRIES)))
-    load_form = Form(ms.space, kernels["load_residual"], None, constants=ms.constants,
+    consts = np.append(ms.constants, amplitude)
+    load_form = Form(ms.space, kernels["load_residual"], None, constants=consts,
                      aux=ms.aux, quadrature_order=3)
     load = ms.space.create_global_vec()
     load_form.assemble_residual(ms.solution, load)
@@ -48,10 +95,10 @@ def solve_level(mesh, material):
     # Start from the interpolant of the exact displacement and pressure scaled by the
     # first load factor: Newton then follows the load path.
     its = ms.solve(where=f"on mesh {mesh.name} ({mesh.num_global_cells} cells)")
-    return ms, kernels, its
+    return ms, kernels, consts, its
 
 
-def errors(ms, kernels):
+def errors(ms, kernels, consts):
     space = ms.space
     mesh = ms.mesh
     nq = 27
@@ -59,29 +106,30 @@ def errors(ms, kernels):
         pi = ms.cell_fields()["stress"]
         aux = Aux(mesh, nq, nodal=ms.aux.nodal, cell=np.hstack([ms.aux.cell, pi]))
         e_pi = integrate(space, kernels["error_stress_cell"], ms.solution, aux=aux,
-                         constants=ms.constants, quadrature_order=3)
+                         constants=consts, quadrature_order=3)
     else:
         aux = Aux(mesh, nq, nodal=ms.aux.nodal, cell=ms.aux.cell)
         e_pi = integrate(space, kernels["error_stress_point"], ms.solution, aux=aux,
-                         constants=ms.constants, quadrature_order=3)
+                         constants=consts, quadrature_order=3)
     aux = Aux(mesh, nq, nodal=ms.aux.nodal, cell=ms.aux.cell)
     e_p = integrate(space, kernels["error_pressure"], ms.solution, aux=aux,
-                    constants=ms.constants, quadrature_order=3)
+                    constants=consts, quadrature_order=3)
     e_u = integrate(space, kernels["error_displacement_h1"], ms.solution, aux=aux,
-                    constants=ms.constants, quadrature_order=3)
+                    constants=consts, quadrature_order=3)
     return float(np.sqrt(e_pi)), float(np.sqrt(e_p)), float(np.sqrt(e_u))
 
 
 def run(output_dir, comm):
     nref = options.get_int("mms_refinements", 4, minimum=2)
+    amplitude = options.get_real("mms_amplitude", 1.0, positive=True)
     material = options.get_string("mech_material", "holzapfel_ogden")
     h, epi, ep, eu, its, dofs, cells = [], [], [], [], [], [], []
     formulation = None
     for k in range(nref):
         mesh = mesh_from_options(refinement=k)
-        ms, kernels, n = solve_level(mesh, material)
+        ms, kernels, consts, n = solve_level(mesh, material, amplitude)
         formulation = ms.formulation
-        e = errors(ms, kernels)
+        e = errors(ms, kernels, consts)
         h.append(mesh.cell_diameter())
         epi.append(e[0])
         ep.append(e[1])
@@ -94,13 +142,17 @@ def run(output_dir, comm):
                   f"Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, |u|_H1 {e[2]:.3e}", flush=True)
     summary = {
         "experiment": "mms_ring", "material": material, "formulation": formulation,
+        "amplitude": amplitude,
         "ranks": comm.size, "h": h, "cells": cells, "dofs": dofs,
         "error_pi_l2": epi, "error_p_l2": ep, "error_u_h1": eu,
         "rate_pi_l2": convergence_rate(h, epi), "rate_p_l2": convergence_rate(h, ep),
         "rate_u_h1": convergence_rate(h, eu), "newton_its_mean": float(np.mean(its)),
         "newton_its": its,
-        "boundary_conditions": "u = u_exact on inner/outer (paper: u.n only), exact "
-                               "traction on top/bottom",
+        "boundary_conditions": "u.n = u_exact.n on inner/outer (exact, nodal change of "
+                               "basis), exact traction on top/bottom and exact tangential "
+                               "traction on inner/outer (in the load vector), u = u_exact on "
+                               "the outer faces within 20 degrees of +x (fixes the rigid "
+                               "translation along y and rotation about y)",
     }
     write_summary(output_dir, summary, comm)
     _write_fields(output_dir, ms)

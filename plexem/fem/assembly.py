@@ -23,6 +23,7 @@ from plexem.fem import loops
 from plexem.fem.codegen import specialise
 from plexem.fem.geometry import cell_geometry, face_geometry
 from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
+from plexem.fem.space import FRAMES_KEY
 from plexem.petsc import CSRArrays, aij_blocks, init, nonzero_state
 
 PETSc = init()
@@ -186,6 +187,14 @@ class Form:
         ``diagonal`` = (local dof indices, values) adds values to those diagonal entries in
         the same assembly (so entries the kernels never touch still exist in the pattern).
         """
+        frames = mat.getDict().get(FRAMES_KEY)
+        if frames is not None:
+            # A space with rotated vertices (plexem.fem.frames): the Cartesian matrix A as
+            # usual, then mat = P^T A P.
+            cart, P = frames
+            self.assemble_jacobian(u, cart, diagonal)
+            cart.ptap(P, result=mat)
+            return mat
         uarr = self.local_solution(u)
         csr = _CSRMaps.of(mat)
         mat.zeroEntries()

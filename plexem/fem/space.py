@@ -7,12 +7,17 @@ so a cell's dof vector reads [u_f0(node 0, comp 0..), u_f0(node 1, ...), ..., u_
 Dirichlet conditions are section constraints (as in PETSc's DMPlex examples): constrained
 dofs are left out of global Vecs and Mats (MatSetValuesLocal drops them, their l2g index
 is negative) and their values live only in local Vecs (``insert_dirichlet``).
+Normal conditions u.n = g (``NormalBC``) are component constraints on faces normal to a
+coordinate axis and, on any other boundary part, constraints of a nodal frame
+(plexem.fem.frames): local Vecs stay Cartesian, global Vecs and Mats hold the free frame
+components of those vertices.
 """
 
 import numba
 import numpy as np
 from mpi4py import MPI
 
+from plexem.fem import frames as fr
 from plexem.fem.reference import Quadrature
 from plexem.mesh import _bulk
 from plexem.mesh.core import set_local_section, stratum
@@ -21,6 +26,8 @@ from plexem.petsc import dm_mat_type, init
 PETSc = init()
 
 FAMILIES = ("Q1", "P0")
+# Key of (Cartesian matrix, P) in the PETSc dictionary of a matrix of a space with frames.
+FRAMES_KEY = "plexem.frames"
 
 
 class Field:
@@ -50,6 +57,17 @@ class DirichletBC:
 
     def __init__(self, field, label, components=None, value=0.0):
         self.field, self.label, self.components, self.value = field, label, components, value
+
+
+class NormalBC:
+    """u_field . n = value at the vertices of the faces of boundary ``label``: n is the
+    outward, area-weighted vertex normal of those faces (plexem.fem.frames), exact (a
+    constraint, not a penalty).  ``value`` is a number or a function of the coordinates and
+    the unit normals, both (m x 3), returning (m,).  The field must have 3 components.
+    """
+
+    def __init__(self, field, label, value=0.0):
+        self.field, self.label, self.value = field, label, value
 
 
 class FunctionSpace:
@@ -99,26 +117,111 @@ class FunctionSpace:
 
     def _constrained(self):
         """{field index: (nverts x ncomp) bool array of the constrained components at each
-        local vertex} from the Dirichlet conditions (fields without conditions absent)."""
+        local vertex} of the global layout, and the same without the frame constraints
+        (the Cartesian layout of plexem.fem.frames; None without frames).  Sets
+        ``_conditions``: per component constraint (field, components, local vertices,
+        source), source = (condition index, None) for a Dirichlet condition or
+        (condition index, normals at the vertices) for u.n on axis-aligned faces; and
+        ``frames`` (plexem.fem.frames.Frames, or None) with ``frame_field``."""
         mesh = self.mesh
-        out = {}
-        self._bc_vertex_lists = []
-        for bc in self.bcs:
+        self._conditions = []
+        normal_sets = []
+        for k, bc in enumerate(self.bcs):
             fi = self.field_index(bc.field)
             f = self.fields[fi]
             if f.family != "Q1":
                 raise ValueError(f"Dirichlet condition on P0 field '{f.name}' is not supported")
+            if isinstance(bc, NormalBC):
+                if f.ncomp != 3:
+                    raise ValueError(f"normal condition on '{f.name}' ({f.ncomp} components): "
+                                     "u.n needs a 3-component field")
+                verts, n = fr.vertex_normals(mesh, bc.label)
+                normal_sets.append((k, fi, verts, n, fr.axis_of(n)))
+                continue
             comps = list(range(f.ncomp)) if bc.components is None else list(bc.components)
             if any(not 0 <= c < f.ncomp for c in comps):
                 raise ValueError(f"Dirichlet condition on '{f.name}': components {comps} "
                                  f"outside 0..{f.ncomp - 1}")
-            verts = self._bc_vertices(bc)
-            self._bc_vertex_lists.append((fi, comps, verts))
-            mask = out.setdefault(fi, np.zeros((mesh.num_vertices, f.ncomp), dtype=bool))
-            mask[np.ix_(verts - mesh.vstart, comps)] = True
-        return out
+            self._conditions.append((fi, comps, self._bc_vertices(bc) - mesh.vstart, (k, None)))
+        self._build_frames(normal_sets)
+        # u.n = g where the normal is a coordinate axis: u_axis = sign * g.
+        for k, fi, verts, n, axis in normal_sets:
+            for a in range(3):
+                sel = axis == a
+                if self.frames is not None and fi == self.frame_field:
+                    sel &= ~self._rotated[verts]
+                if mesh.comm.allreduce(int(sel.sum())):
+                    self._conditions.append((fi, [a], verts[sel], (k, n[sel])))
+        out = {}
+        for fi, comps, verts, _ in self._conditions:
+            if self.frames is not None and fi == self.frame_field:
+                verts = verts[~self._rotated[verts]]
+            mask = out.setdefault(fi, np.zeros((mesh.num_vertices, self.fields[fi].ncomp),
+                                               dtype=bool))
+            mask[np.ix_(verts, comps)] = True
+        if self.frames is None:
+            return out, None
+        cart = {fi: m.copy() for fi, m in out.items()}
+        mask = out.setdefault(self.frame_field, np.zeros((mesh.num_vertices, 3), dtype=bool))
+        mask[self.frames.vertices] = np.arange(3)[None, :] < self.frames.k[:, None]
+        return out, cart
+
+    def _build_frames(self, normal_sets):
+        """The rotated vertices (a normal condition whose normal there is not an axis) and
+        their frames, from every condition of the field at those vertices."""
+        mesh = self.mesh
+        self.frames, self.frame_field = None, None
+        self._rotated = np.zeros(mesh.num_vertices, dtype=bool)
+        oblique = [(fi, verts[axis < 0]) for _, fi, verts, _, axis in normal_sets]
+        fields = {fi for fi, v in oblique if mesh.comm.allreduce(len(v))}
+        if not fields:
+            return
+        if len(fields) > 1:
+            raise ValueError("normal conditions on curved or oblique faces: all must be on "
+                             "one field")
+        self.frame_field = fi = fields.pop()
+        for _, verts in oblique:
+            self._rotated[verts] = True
+        rverts = np.flatnonzero(self._rotated)
+        pos = np.full(mesh.num_vertices, -1, dtype=np.int64)
+        pos[rverts] = np.arange(len(rverts))
+        constraints = [[] for _ in rverts]
+        # Dirichlet components first, the last listed condition first (it wins, as in
+        # _build_bc_dofs), then the normals in the order of the conditions.
+        for cfi, comps, verts, (k, _) in reversed(self._conditions):
+            if cfi != fi:
+                continue
+            for v in verts[self._rotated[verts]]:
+                for c in comps:
+                    constraints[pos[v]].append((np.eye(3)[c], (k, c)))
+        for k, _, verts, n, _ in normal_sets:
+            sel = self._rotated[verts]
+            for v, nv in zip(verts[sel], n[sel]):
+                constraints[pos[v]].append((nv, (k, "n")))
+        names = {k: getattr(bc, "label", str(k)) for k, bc in enumerate(self.bcs)}
+        names = {k: f"{type(self.bcs[k]).__name__} on '{lab}'" for k, lab in names.items()}
+        self.frames = fr.Frames(rverts, constraints, mesh.coordinates, names)
+        # Constraint values by source: (frame vertex positions, rows, normals).
+        groups = {}
+        for f, i, key, normal in self.frames.rows:
+            groups.setdefault(key, []).append((f, i, normal))
+        self._frame_groups = {key: (np.array([r[0] for r in rows]), np.array([r[1] for r in rows]),
+                                    np.array([r[2] for r in rows]))
+                              for key, rows in groups.items()}
 
     def _build_section(self):
+        masks, cart = self._constrained()
+        self.section = self._make_section(masks)
+        set_local_section(self.dm, self.section)
+        self.global_section = self.dm.getGlobalSection()
+        self.has_frames = cart is not None
+        self._dm_cart = None
+        if self.has_frames:
+            # The same dofs without the frame constraints: the layout of P's rows.
+            self._dm_cart = self.mesh.dm.clone()
+            set_local_section(self._dm_cart, self._make_section(cart))
+
+    def _make_section(self, masks):
         mesh = self.mesh
         dm = self.dm
         sec = PETSc.Section().create(comm=dm.comm)
@@ -132,7 +235,6 @@ class FunctionSpace:
                           else (mesh.cstart, mesh.cend))
             _bulk.set_dofs(sec, start, end, f.ncomp, add=True)
             _bulk.set_dofs(sec, start, end, f.ncomp, field=i)
-        masks = self._constrained()
         verts = np.arange(mesh.vstart, mesh.vend)
         # Per constrained vertex: as many constrained dofs as components, in total and per
         # field (Section.addConstraintDof / setFieldConstraintDof).
@@ -158,9 +260,7 @@ class FunctionSpace:
             counts = np.bincount(rows, minlength=mesh.num_vertices)
             offsets = np.concatenate([[0], np.cumsum(counts)])
             _bulk.set_constraint_indices(sec, verts, offsets, dofs[order])
-        set_local_section(dm, sec)
-        self.section = sec
-        self.global_section = dm.getGlobalSection()
+        return sec
 
     def _build_cell_dofs(self):
         mesh = self.mesh
@@ -182,18 +282,36 @@ class FunctionSpace:
         """Local indices of constrained dofs with the coordinates and component of each.
 
         A dof on several labels appears once per condition; conditions are applied in
-        order, so the last one listed wins where they overlap.
+        order, so the last one listed wins where they overlap.  The constrained frame
+        components of rotated vertices come last.
         """
         idx, xyz, comp, which = [], [], [], []
         mesh = self.mesh
-        for k, (fi, comps, verts) in enumerate(self._bc_vertex_lists):
+        for k, (fi, comps, verts, _) in enumerate(self._conditions):
+            if self.frames is not None and fi == self.frame_field:
+                keep = ~self._rotated[verts]
+            else:
+                keep = np.ones(len(verts), dtype=bool)
+            verts = verts[keep]
+            self._conditions[k] = self._conditions[k][:3] + (self._conditions[k][3], keep)
             comps = np.asarray(comps, dtype=np.int64)
-            off = _bulk.section_offsets(self.section, verts, field=fi).astype(np.int64)
+            off = _bulk.range_offsets(self.section, mesh.vstart, mesh.vend,
+                                      field=fi).astype(np.int64)[verts]
             # Vertex by vertex, each vertex's components in the condition's order.
             idx.append((off[:, None] + comps[None, :]).ravel())
-            xyz.append(np.repeat(mesh.coordinates[verts - mesh.vstart], len(comps), axis=0))
+            xyz.append(np.repeat(mesh.coordinates[verts], len(comps), axis=0))
             comp.append(np.tile(comps, len(verts)))
             which.append(np.full(len(verts) * len(comps), k, dtype=np.int64))
+        self.frame_dofs = np.zeros((0, 3), dtype=np.int64)
+        if self.frames is not None:
+            off = self.field_offsets(self.frame_field)[self.frames.vertices]
+            self.frame_dofs = off[:, None] + np.arange(3)[None, :]
+            f, j = np.nonzero(np.arange(3)[None, :] < self.frames.k[:, None])
+            self._frame_entries = (f, j)
+            idx.append(self.frame_dofs[f, j])
+            xyz.append(mesh.coordinates[self.frames.vertices[f]])
+            comp.append(j)
+            which.append(np.full(len(f), -1, dtype=np.int64))
         self.bc_dofs = np.concatenate(idx) if idx else np.zeros(0, dtype=np.int64)
         self.bc_coords = np.concatenate(xyz) if xyz else np.zeros((0, 3))
         self.bc_comp = np.concatenate(comp) if comp else np.zeros(0, dtype=np.int64)
@@ -201,22 +319,53 @@ class FunctionSpace:
         self.bc_values = np.zeros(len(self.bc_dofs))
         self.update_dirichlet()
 
+    def _condition_values(self, k, x, comps, normals=None):
+        """Values of condition k at the points x: (m x len(comps)) of a Dirichlet
+        condition's components ``comps``, or (m,) of a normal condition (``normals``)."""
+        bc = self.bcs[k]
+        if isinstance(bc, NormalBC):
+            if callable(bc.value):
+                return np.asarray(bc.value(x, normals), dtype=float).reshape(len(x))
+            return np.full(len(x), float(bc.value))
+        if not callable(bc.value):
+            return np.full((len(x), len(comps)), float(bc.value))
+        vals = np.asarray(bc.value(x), dtype=float).reshape(len(x), -1)
+        if vals.shape[1] == 1:
+            return np.repeat(vals, len(comps), axis=1)
+        # Columns: every component of the field, or the condition's components in order.
+        own = self.bcs[k].components
+        ncomp = self.fields[self.field_index(bc.field)].ncomp
+        if vals.shape[1] == ncomp:
+            return vals[:, list(comps)]
+        own = list(range(ncomp)) if own is None else list(own)
+        return vals[:, [own.index(c) for c in comps]]
+
     def update_dirichlet(self):
         """Re-evaluate every condition's value at its dofs (e.g. for time-dependent data)."""
-        for k, bc in enumerate(self.bcs):
+        for k, (_, comps, verts, (bk, normals), keep) in enumerate(self._conditions):
             sel = self.bc_which == k
             if not sel.any():
                 continue
-            if callable(bc.value):
-                vals = np.asarray(bc.value(self.bc_coords[sel]), dtype=float)
-                if vals.ndim == 1:
-                    vals = vals[:, None]
-                comp = self.bc_comp[sel]
-                ncol = vals.shape[1]
-                self.bc_values[sel] = vals[np.arange(sel.sum()), np.minimum(comp, ncol - 1)] \
-                    if ncol > 1 else vals[:, 0]
-            else:
-                self.bc_values[sel] = float(bc.value)
+            x = self.mesh.coordinates[verts[keep]]
+            if normals is None:
+                vals = self._condition_values(bk, x, comps)
+            else:  # u.n = g on a face normal to axis comps[0]: u_axis = sign(n_axis) g
+                nrm = normals[keep]
+                vals = (self._condition_values(bk, x, comps, nrm)
+                        * np.sign(nrm[:, comps[0]]))[:, None]
+            self.bc_values[sel] = vals.ravel()
+        if self.frames is not None:
+            fr_ = self.frames
+            g = np.zeros((len(fr_.vertices), 3))
+            for (bk, tag), (f, i, nrm) in self._frame_groups.items():
+                x = self.mesh.coordinates[fr_.vertices[f]]
+                if tag == "n":
+                    g[f, i] = self._condition_values(bk, x, None, nrm)
+                else:
+                    g[f, i] = self._condition_values(bk, x, [tag])[:, 0]
+            c = fr_.frame_values(g)
+            f, j = self._frame_entries
+            self.bc_values[self.bc_which == -1] = c[f, j]
 
     # -- vectors and matrices -------------------------------------------------------------
     def create_global_vec(self):
@@ -236,7 +385,35 @@ class FunctionSpace:
         seqaij/mpiaij the pattern is built from ``cell_dofs`` (``aij_pattern``) and set
         with MatXAIJSetPreallocationCSR; other types go through DMCreateMatrix.
         """
-        dm = self.dm
+        if not self.has_frames:
+            return self._create_matrix(self.dm)
+        # Rotated vertices: the Cartesian matrix A (the layout without frame constraints),
+        # assembled by the usual loops, and P^T A P for the solver (plexem.fem.frames).
+        cart = self._create_matrix(self._dm_cart)
+        cart.assemble()
+        mat = cart.ptap(self.frame_matrix())
+        mat.getDict()[FRAMES_KEY] = (cart, self.frame_matrix())
+        return mat
+
+    def frame_matrix(self):
+        """P of plexem.fem.frames (global Cartesian dofs x global dofs), made once."""
+        if getattr(self, "_frame_matrix", None) is None:
+            sizes = []
+            for dm in (self._dm_cart, self.dm):
+                probe = dm.getGlobalVec()
+                sizes.append(probe.getLocalSize())
+                dm.restoreGlobalVec(probe)
+            lg = [np.asarray(dm.getLGMap().getIndices(), dtype=np.int64)
+                  for dm in (self.dm, self._dm_cart)]
+            self._frame_matrix = fr.frame_matrix(self.dm.comm, lg[0], lg[1], sizes,
+                                                 self.frame_dofs, self.frames_q())
+        return self._frame_matrix
+
+    def frames_q(self):
+        """(nf x 3 x 3) frames of the rotated vertices (rows: frame vectors)."""
+        return self.frames.q if self.frames is not None else np.zeros((0, 3, 3))
+
+    def _create_matrix(self, dm):
         lgmap = dm.getLGMap()
         probe = dm.getGlobalVec()
         nown = probe.getLocalSize()
@@ -289,22 +466,38 @@ class FunctionSpace:
         return max(1, lo if lo == hi else 1)
 
     def global_to_local(self, gvec, lvec=None):
-        """Scatter a global Vec to a local (ghosted) one and insert the Dirichlet values."""
+        """Scatter a global Vec to a local (ghosted) one and insert the Dirichlet values;
+        the local Vec is Cartesian at rotated vertices too."""
         if lvec is None:
             lvec = self.create_local_vec()
         self.dm.globalToLocal(gvec, lvec, addv=PETSc.InsertMode.INSERT_VALUES)
-        self.insert_dirichlet(lvec)
-        return lvec
-
-    def insert_dirichlet(self, lvec):
         if self.bc_dofs.size:
             arr = lvec.getArray()
             arr[self.bc_dofs] = self.bc_values
+            fr.to_cartesian(arr, self.frame_dofs, self.frames_q())
+        return lvec
+
+    def insert_dirichlet(self, lvec):
+        """Impose the constrained values on a (Cartesian) local Vec; at rotated vertices
+        the free frame components are kept."""
+        if self.bc_dofs.size:
+            arr = lvec.getArray()
+            fr.to_frame(arr, self.frame_dofs, self.frames_q())
+            arr[self.bc_dofs] = self.bc_values
+            fr.to_cartesian(arr, self.frame_dofs, self.frames_q())
 
     def local_to_global(self, lvec, gvec, add=True):
+        """Sum (add) or insert a Cartesian local Vec into a global Vec; at rotated vertices
+        the frame components go there (P^T of plexem.fem.frames)."""
         mode = PETSc.InsertMode.ADD_VALUES if add else PETSc.InsertMode.INSERT_VALUES
         if add:
             gvec.zeroEntries()
+        if len(self.frame_dofs):
+            if getattr(self, "_lscratch", None) is None:
+                self._lscratch = self.create_local_vec()
+            lvec.copy(self._lscratch)
+            fr.to_frame(self._lscratch.getArray(), self.frame_dofs, self.frames_q())
+            lvec = self._lscratch
         self.dm.localToGlobal(lvec, gvec, addv=mode)
         return gvec
 
@@ -326,8 +519,7 @@ class FunctionSpace:
             vals = np.asarray(funcs[f.name](pts), dtype=float).reshape(len(pts), f.ncomp)
             off = self.field_offsets(i)
             arr[off[:, None] + np.arange(f.ncomp)[None, :]] = vals
-        self.insert_dirichlet(lvec)
-        self.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
+        self.local_to_global(lvec, gvec, add=False)
         return gvec
 
     def field_offsets(self, i):

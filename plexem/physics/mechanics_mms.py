@@ -1,9 +1,12 @@
 """The paper's manufactured solution for the passive mixed hyperelasticity (section 4,
 experiment 1; MODEL.md experiment 1):
 
-    p = x^4 - y^4 - z^4,   u = (x^4 + 2/5 yz, y^4 + 2/5 xz, z^4/10 - 2/5 xyz),
+    p = x^4 - y^4 - z^4,   u = s (x^4 + 2/5 yz, y^4 + 2/5 xz, z^4/10 - 2/5 xyz),
 
-on the ring with circumferential fibres and radial sheets about y.  u is not divergence-free,
+on the ring with circumferential fibres and radial sheets about y; s = 1 is the paper's
+solution (an amplitude s < 1 keeps the deformation moderate: at s = 1 the radial stretch at
+the outer radius is 1 + 4 x^3 = 1.5, where the paper's Holzapfel-Ogden sheet term
+exp(b_s (I4s - 1)^2) reaches 1e7).  u is not divergence-free,
 so the mass equation gets the source J_exact - 1; the momentum equation the body load
 -Div P_exact and, on the Neumann faces, the traction P_exact N.  Both enter through one load
 vector, L[v] = int P_exact : grad v (integration by parts of -Div P_exact, whose boundary
@@ -12,7 +15,8 @@ term is exactly the traction on the Neumann faces and vanishes on the Dirichlet 
 ``KERNEL_TEMPLATE`` is specialised (plexem.fem.codegen) with the mechanics stress kernel of
 the law (plexem.physics.hyperelasticity) as ``stress_kernel``; its kernels follow
 plexem.fem.loops' conventions, with the auxiliary layout of the mechanics (xi, frame, and
-for the cell-wise stress error the 9 components of Pi_h per cell after them).
+for the cell-wise stress error the 9 components of Pi_h per cell after them) and the
+constants of the mechanics followed by the amplitude s (the last constant).
 """
 
 import numba
@@ -20,33 +24,33 @@ import numpy as np
 
 
 @numba.njit(cache=True, inline="always")
-def exact_gradient(x, gu):
-    """grad u_exact at x (gu[i, j] = d u_i / d x_j); returns p_exact."""
+def exact_gradient(x, gu, s):
+    """grad u_exact at x (gu[i, j] = d u_i / d x_j) for the amplitude s; returns p_exact."""
     X, Y, Z = x[0], x[1], x[2]
-    gu[0, 0] = 4.0 * X ** 3
-    gu[0, 1] = 0.4 * Z
-    gu[0, 2] = 0.4 * Y
-    gu[1, 0] = 0.4 * Z
-    gu[1, 1] = 4.0 * Y ** 3
-    gu[1, 2] = 0.4 * X
-    gu[2, 0] = -0.4 * Y * Z
-    gu[2, 1] = -0.4 * X * Z
-    gu[2, 2] = 0.4 * Z ** 3 - 0.4 * X * Y
+    gu[0, 0] = s * 4.0 * X ** 3
+    gu[0, 1] = s * 0.4 * Z
+    gu[0, 2] = s * 0.4 * Y
+    gu[1, 0] = s * 0.4 * Z
+    gu[1, 1] = s * 4.0 * Y ** 3
+    gu[1, 2] = s * 0.4 * X
+    gu[2, 0] = -s * 0.4 * Y * Z
+    gu[2, 1] = -s * 0.4 * X * Z
+    gu[2, 2] = s * (0.4 * Z ** 3 - 0.4 * X * Y)
     return X ** 4 - Y ** 4 - Z ** 4
 
 
 @numba.njit(cache=True, inline="always")
-def exact_displacement(x, u):
+def exact_displacement(x, u, s):
     X, Y, Z = x[0], x[1], x[2]
-    u[0] = X ** 4 + 0.4 * Y * Z
-    u[1] = Y ** 4 + 0.4 * X * Z
-    u[2] = Z ** 4 / 10.0 - 0.4 * X * Y * Z
+    u[0] = s * (X ** 4 + 0.4 * Y * Z)
+    u[1] = s * (Y ** 4 + 0.4 * X * Z)
+    u[2] = s * (Z ** 4 / 10.0 - 0.4 * X * Y * Z)
 
 
-def exact_displacement_numpy(x):
+def exact_displacement_numpy(x, s=1.0):
     X, Y, Z = x[:, 0], x[:, 1], x[:, 2]
-    return np.stack([X ** 4 + 0.4 * Y * Z, Y ** 4 + 0.4 * X * Z, Z ** 4 / 10 - 0.4 * X * Y * Z],
-                    axis=1)
+    return s * np.stack([X ** 4 + 0.4 * Y * Z, Y ** 4 + 0.4 * X * Z,
+                         Z ** 4 / 10 - 0.4 * X * Y * Z], axis=1)
 
 
 def exact_pressure_numpy(x):
@@ -74,7 +78,7 @@ WORK = 256
 def _exact_stress(x, a, k, Pi, P, F):
     """Pi_exact = G(F) - p J I and P_exact = Pi F^-T at x; returns J_exact."""
     gu = np.empty((3, 3))
-    p = exact_gradient(x, gu)
+    p = exact_gradient(x, gu, k[k.shape[0] - 1])
     for i in range(3):
         for j in range(3):
             F[i, j] = gu[i, j] + (1.0 if i == j else 0.0)
@@ -143,7 +147,7 @@ def error_stress_point(u, gu, a, ga, x, k):
 @numba.njit(cache=True)
 def error_pressure(u, gu, a, ga, x, k):
     gx = np.empty((3, 3))
-    p = exact_gradient(x, gx)
+    p = exact_gradient(x, gx, k[k.shape[0] - 1])
     return (u[3] - p) ** 2
 
 
@@ -151,9 +155,9 @@ def error_pressure(u, gu, a, ga, x, k):
 def error_displacement_h1(u, gu, a, ga, x, k):
     # |u_h - u|^2 + |grad u_h - grad u|^2
     ue = np.empty(3)
-    exact_displacement(x, ue)
+    exact_displacement(x, ue, k[k.shape[0] - 1])
     gx = np.empty((3, 3))
-    exact_gradient(x, gx)
+    exact_gradient(x, gx, k[k.shape[0] - 1])
     s = 0.0
     for i in range(3):
         s += (u[i] - ue[i]) ** 2

@@ -5,6 +5,10 @@ cell, plexem.fem.mixed) solved by SNES Newton under the options prefix (default 
 Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
 ``-mech_fieldsplit_displacement_pc_type gamg``):
   -mech_snes_linf_atol 1e-7     Newton stops when |F|_inf < atol (the paper's test)
+  -mech_snes_linf_rtol 0        ... or when |F|_inf < rtol |F_0|_inf (F_0: the residual at the
+                                start of the load step), for loads so large (stresses of 1e8
+                                kPa in the ring MMS with Holzapfel-Ogden) that an absolute
+                                1e-7 is below round-off
   -mech_load_steps 1            load steps (continuation: every load, the active strain and
                                 the Dirichlet values ramp linearly to their full value)
   -mech_max_step_cuts 6         times a failed load step is halved before giving up
@@ -23,7 +27,8 @@ Linear solves: when the PC is fieldsplit, the splits are named ``displacement`` 
 coordinates of its dofs), which GAMG uses.  run/mech.opts has the documented default.
 
 Boundary conditions (``BoundaryCondition``): ``dirichlet`` (all or some components),
-``normal`` (u.n = g on a planar face normal to a coordinate axis: a component constraint),
+``normal`` (u.n = g on any labelled boundary part, exactly: a component constraint on faces
+normal to a coordinate axis, a nodal change of basis elsewhere, plexem.fem.frames),
 ``traction`` (dead load, reference configuration), ``pressure`` (follower, MODEL.md sign)
 and ``robin`` (springs); any number, on labelled boundary parts.
 """
@@ -37,8 +42,7 @@ from plexem import options
 from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
-from plexem.fem.reference import HEX_FACES
-from plexem.fem.space import DirichletBC, Field, FunctionSpace
+from plexem.fem.space import DirichletBC, Field, FunctionSpace, NormalBC
 from plexem.petsc import _libpetsc_path, init
 from plexem.physics import hyperelasticity as he
 from plexem.physics import materials as material_registry
@@ -60,7 +64,8 @@ class BoundaryCondition:
 
     kind       one of BC_KINDS
     value      dirichlet: a 3-vector, or a function of (n x 3) coordinates -> (n x 3);
-               normal: the normal displacement g (a number);
+               normal: the normal displacement g (u.n, n the outward vertex normal), a
+               number or a function of (coordinates, unit normals), both (n x 3) -> (n,);
                traction: the traction 3-vector t (kPa; P N = t);
                pressure: p_N (kPa), a number or a function of the time / load factor;
                robin: eta (kPa/cm) for a constant spring
@@ -76,32 +81,6 @@ class BoundaryCondition:
         self.components = components
         self.eta_linear = eta_linear
         self.name = name or f"{kind}@{label}"
-
-
-def _face_normals(mesh, label):
-    """Outward unit normals (at the centre) of the faces of ``label`` on this rank."""
-    cells, lfaces = mesh.boundary_faces(label)
-    if len(cells) == 0:
-        return np.zeros((0, 3))
-    verts = mesh.cell_vertices[cells][np.arange(len(cells))[:, None], HEX_FACES[lfaces]]
-    x = mesh.coordinates[verts]  # nfaces x 4 x 3, counter-clockwise seen from outside
-    n = np.cross(x[:, 2] - x[:, 0], x[:, 3] - x[:, 1])
-    return n / np.linalg.norm(n, axis=1)[:, None]
-
-
-def _axis_of_plane(mesh, label):
-    """The coordinate axis a planar label is normal to (collective), or raise."""
-    n = _face_normals(mesh, label)
-    sums = mesh.comm.allreduce(np.abs(n).sum(axis=0) if len(n) else np.zeros(3))
-    axis = int(np.argmax(sums))
-    off = np.delete(np.abs(n), axis, axis=1) if len(n) else np.zeros((0, 2))
-    worst = mesh.comm.allreduce(float(off.max()) if off.size else 0.0, op=MPI.MAX)
-    if worst > 1e-8:
-        raise MechanicsError(
-            f"normal-displacement condition on '{label}': the faces are not all normal to "
-            f"one coordinate axis (largest tangential normal component {worst:.2e}); u.n = g "
-            "is implemented on planar axis-aligned faces only (use dirichlet elsewhere)")
-    return axis
 
 
 class MechanicsSolver(NonlinearSolver):
@@ -176,6 +155,7 @@ class MechanicsSolver(NonlinearSolver):
         form = Form(self.space, self.stress_residual, self.stress_jacobian, boundary=boundary,
                     constants=self.constants, aux=self.aux, template=template)
         self.linf_atol = options.get_real(prefix + "snes_linf_atol", 1e-7, nonnegative=True)
+        self.linf_rtol = options.get_real(prefix + "snes_linf_rtol", 0.0, nonnegative=True)
         self.load_steps = options.get_int(prefix + "load_steps", 1, minimum=1)
         self.max_step_cuts = options.get_int(prefix + "max_step_cuts", 6, minimum=0)
         base = {"snes_type": "newtonls", "snes_linesearch_type": "bt", "snes_max_it": 50,
@@ -188,7 +168,7 @@ class MechanicsSolver(NonlinearSolver):
             # PETSc's own LU has no pivoting for the zero pressure block: MUMPS by default.
             pc.setFactorSolverType("mumps")
         self._inverted = False
-        if self.linf_atol > 0:
+        if self.linf_atol > 0 or self.linf_rtol > 0:
             self.snes.setConvergenceTest(self._converged)
         self._setup_fieldsplit()
         self.solution = self.space.create_global_vec()
@@ -239,11 +219,16 @@ class MechanicsSolver(NonlinearSolver):
                 out.append(DirichletBC("displacement", bc.label, components=list(comps),
                                        value=self._scaled(base, comps)))
             elif bc.kind == "normal":
-                axis = _axis_of_plane(self.mesh, bc.label)
-                g = float(bc.value)
-                out.append(DirichletBC("displacement", bc.label, components=[axis],
-                                       value=self._scaled(g, None)))
+                out.append(NormalBC("displacement", bc.label, value=self._scaled_normal(bc.value)))
         return out
+
+    def _scaled_normal(self, base):
+        """A u.n value function (x, n) -> (n,) that follows the load factor."""
+        def value(x, n):
+            g = np.asarray(base(x, n), dtype=float).reshape(len(x)) if callable(base) else \
+                np.full(len(x), float(base))
+            return self.load_factor * g
+        return value
 
     def _scaled(self, base, comps):
         """A Dirichlet value function that follows the load factor."""
@@ -301,30 +286,41 @@ class MechanicsSolver(NonlinearSolver):
         self.space.update_dirichlet()
 
     def _owned_field_marks(self):
-        """(component index, vertex coordinates) of each owned global dof; component 3 is
-        the pressure."""
+        """The component index of each owned global dof (0..2 displacement, in the frame
+        of a rotated vertex; 3 pressure)."""
         s = self.space
-        mesh = self.mesh
         lvec = s.create_local_vec()
         gvec = s.create_global_vec()
         arr = lvec.getArray()
-        off_u = s.field_offsets(0)
-        off_p = s.field_offsets(1)
-        out = []
-        for what in range(4):
-            arr[:] = 0.0
-            if what == 0:
-                arr[off_u[:, None] + np.arange(3)] = np.arange(3)[None, :]
-                arr[off_p] = 3
-            else:
-                arr[off_u[:, None] + np.arange(3)] = mesh.coordinates[:, what - 1][:, None]
-            s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
-            out.append(gvec.getArray(readonly=True).copy())
-        return out[0].round().astype(int), np.stack(out[1:], axis=1)
+        arr[s.field_offsets(0)[:, None] + np.arange(3)] = np.arange(3)[None, :]
+        arr[s.field_offsets(1)] = 3
+        s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
+        return gvec.getArray(readonly=True).round().astype(int)
+
+    def _rigid_body_modes(self, comp):
+        """The owned displacement entries (comp < 3) of the 3 translations and 3 rotations,
+        as global Vecs hold them (frame components at rotated vertices)."""
+        s = self.space
+        x = self.mesh.coordinates
+        off = s.field_offsets(0)[:, None] + np.arange(3)
+        lvec = s.create_local_vec()
+        gvec = s.create_global_vec()
+        fields = [np.broadcast_to(np.eye(3)[d], x.shape) for d in range(3)]
+        for (i, j) in ((0, 1), (1, 2), (2, 0)):  # rotation in the (i, j) plane
+            w = np.zeros_like(x)
+            w[:, i], w[:, j] = -x[:, j], x[:, i]
+            fields.append(w)
+        modes = []
+        for w in fields:
+            lvec.zeroEntries()
+            lvec.getArray()[off] = w
+            s.local_to_global(lvec, gvec, add=False)
+            modes.append(gvec.getArray(readonly=True)[comp < 3].copy())
+        return modes
 
     def _setup_fieldsplit(self):
         pc = self.snes.getKSP().getPC()
-        comp, x = self._owned_field_marks()
+        comp = self._owned_field_marks()
         rstart = self.residual_vec.getOwnershipRange()[0]
         comm = self.space.dm.comm
         iu = np.flatnonzero(comp < 3).astype(PETSc.IntType) + rstart
@@ -332,13 +328,7 @@ class MechanicsSolver(NonlinearSolver):
         self.is_displacement = PETSc.IS().createGeneral(iu, comm=comm)
         self.is_pressure = PETSc.IS().createGeneral(ip, comm=comm)
         # Rigid-body modes of the displacement dofs: 3 translations, 3 rotations.
-        cu, xu = comp[comp < 3], x[comp < 3]
-        modes = [(cu == d).astype(float) for d in range(3)]
-        for (i, j) in ((0, 1), (1, 2), (2, 0)):  # rotation in the (i, j) plane
-            m = np.zeros(len(cu))
-            m[cu == i] = -xu[cu == i, j]
-            m[cu == j] = xu[cu == j, i]
-            modes.append(m)
+        modes = self._rigid_body_modes(comp)
         vecs = []
         for m in modes:  # Gram-Schmidt, globally
             for v in vecs:
@@ -377,8 +367,12 @@ class MechanicsSolver(NonlinearSolver):
         fnorm = snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)
         if not np.isfinite(fnorm):
             return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+        if it == 0:
+            self._fnorm0 = fnorm
         if fnorm < self.linf_atol:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
+        if fnorm < self.linf_rtol * self._fnorm0:
+            return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_RELATIVE
         if it >= snes.getTolerances()[3]:
             return PETSc.SNES.ConvergedReason.DIVERGED_MAX_IT
         return PETSc.SNES.ConvergedReason.ITERATING
