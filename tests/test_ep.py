@@ -190,7 +190,12 @@ def test_zero_weight_calls_skipped_leave_the_steps_bitwise_unchanged():
         ep.set_state(*_smooth_state(mesh))
         ep.run(0.6, 0.03)
         states.append(ep.owned_state().copy())
-    assert np.abs(states[0]).max() > 0.1 and np.array_equal(states[0], states[1])
+    # The state is non-trivial (on some rank: a rank's part may lie outside the wave) and
+    # bitwise the same on every rank.
+    from mpi4py import MPI
+    comm = mesh.comm
+    assert comm.allreduce(float(np.abs(states[0]).max(initial=0.0)), op=MPI.MAX) > 0.1
+    assert comm.allreduce(bool(np.array_equal(states[0], states[1])), op=MPI.LAND)
 
 
 def test_identity_mass_schemes_refused_with_consistent_mass():

@@ -197,7 +197,11 @@ def test_jacobian_taylor_slope_two(name, formulation):
         "displacement": lambda x: 0.05 * np.sin(3 * x + np.array([0.3, 1.1, 2.0])),
         "pressure": lambda x: 0.2 * np.cos(2 * x[:, 0])})
     du = u.duplicate()
-    du.setArray(rng.standard_normal(du.getLocalSize()))
+    # Entries of 0.1: h du then strains the cells by at most about 1e-2 (3 cells across),
+    # where the Holzapfel-Ogden exponentials (b_f = 16) are in the Taylor regime; with
+    # entries of 1 the 2-rank draw gave slopes 1.83, 1.87, 1.92, 1.96 (rising to 2: exact
+    # Jacobian, pre-asymptotic first steps).
+    du.setArray(0.1 * rng.standard_normal(du.getLocalSize()))
 
     def residual(x, r):
         ms._residual(ms.snes, x, r)
