@@ -63,6 +63,7 @@ PETSc = init(sys.argv)
 SOURCE_DIGEST = plexem.source_digest()  # the plexem sources this run imported
 
 import numba  # noqa: E402
+from machine import CPUWindow  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from plexem import options  # noqa: E402
@@ -277,31 +278,6 @@ class Clock:
         return out
 
 
-class Contention:
-    """Share of the machine's CPU time used by other processes over a window: busy jiffies
-    of all CPUs (/proc/stat) minus this job's CPU time, over wall time x CPUs."""
-
-    def __init__(self, comm):
-        self.comm = comm
-        self.start = self._sample()
-
-    def _sample(self):
-        try:
-            with open("/proc/stat") as f:
-                fields = [int(v) for v in f.readline().split()[1:]]
-            busy = (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
-        except (OSError, ValueError, IndexError):
-            busy = float("nan")
-        use = resource.getrusage(resource.RUSAGE_SELF)
-        own = self.comm.allreduce(use.ru_utime + use.ru_stime)
-        return np.array([time.perf_counter(), busy, own])
-
-    def share(self):
-        """Others' CPU share since construction (0: idle apart from us, 1: all CPUs busy)."""
-        wall, busy, own = self._sample() - self.start
-        return float(max(busy - own, 0.0) / (wall * (os.cpu_count() or 1)))
-
-
 def peak_rss_mb(comm):
     """(max over ranks, per-rank list) of the peak resident set size in MB (ru_maxrss)."""
     mine = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0  # kB on Linux
@@ -402,7 +378,7 @@ class Case:
 
     def measure(self, mesh_s, repeats, matmults):
         """The production numbers of this case."""
-        window = Contention(self.comm)
+        window = CPUWindow(self.comm)
         asm = self.clock.repeat(self.assemble, repeats)
         mm, mm_cpu = matmult_time(self.clock, self.mat, matmults)
         others = window.share()
@@ -447,7 +423,7 @@ class Case:
         compute_tpl, batch, insert, blocked = specialise(
             loops.TEMPLATE + BENCH_TEMPLATE, {"jacobian_kernel": laplace_jacobian},
             ["jacobian_compute_only", "jacobian_batch", "insert_batch", "jacobian_cells_blocked"])
-        window = Contention(self.comm)
+        window = CPUWindow(self.comm)
         probe = Probe(self.mat)
         out = {"production": {"path": production["assembly_path"], **{
             key: production[key] for key in (

@@ -30,6 +30,7 @@ PETSc = init(sys.argv[:1] + ["-options_file", "run/ep.opts"] + sys.argv[1:]
              if "-options_file" not in sys.argv else sys.argv)
 
 import numpy as np  # noqa: E402
+from machine import CPUWindow  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from plexem import options  # noqa: E402
@@ -40,30 +41,6 @@ from plexem.solvers.stimulus import Pulse  # noqa: E402
 
 CASES = {"reference": (64, 64, 8), "slab100k": (64, 64, 24), "slab1m": (128, 128, 60)}
 EXTENT = (6.72, 6.72, 0.672)
-
-
-class CPUWindow:
-    """Share of the machine's CPU time other processes used during a window: busy time of
-    all CPUs (/proc/stat) minus this job's CPU time, over wall time x CPUs (as in
-    bench_assembly.py)."""
-
-    def __init__(self, comm):
-        self.comm = comm
-        self.start = self._sample()
-
-    def _sample(self):
-        try:
-            with open("/proc/stat") as f:
-                fields = [int(v) for v in f.readline().split()[1:]]
-            busy = (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
-        except (OSError, ValueError, IndexError):
-            busy = float("nan")
-        own = self.comm.allreduce(time.process_time())
-        return np.array([time.perf_counter(), busy, own])
-
-    def share(self):
-        wall, busy, own = self._sample() - self.start
-        return float(max(busy - own, 0.0) / (wall * (os.cpu_count() or 1)))
 
 
 def _time_mult(comm, mat, n):

@@ -1,0 +1,32 @@
+"""What the benchmarks record about the machine while they run (imported by the scripts of
+this directory, which Python puts on sys.path)."""
+
+import os
+import time
+
+import numpy as np
+
+
+class CPUWindow:
+    """Share of the machine's CPU time other processes used over a window: busy time of all
+    CPUs (/proc/stat) minus this job's CPU time (all ranks), over wall time x CPUs
+    (0: idle apart from us, 1: all CPUs busy)."""
+
+    def __init__(self, comm):
+        self.comm = comm
+        self.start = self._sample()
+
+    def _sample(self):
+        try:
+            with open("/proc/stat") as f:
+                fields = [int(v) for v in f.readline().split()[1:]]
+            busy = (sum(fields) - fields[3] - fields[4]) / os.sysconf("SC_CLK_TCK")
+        except (OSError, ValueError, IndexError):
+            busy = float("nan")
+        own = self.comm.allreduce(time.process_time())
+        return np.array([time.perf_counter(), busy, own])
+
+    def share(self):
+        """Others' CPU share since construction."""
+        wall, busy, own = self._sample() - self.start
+        return float(max(busy - own, 0.0) / (wall * (os.cpu_count() or 1)))
