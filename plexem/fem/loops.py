@@ -77,6 +77,21 @@ def _position(xc, phi_q, x):
 
 
 @numba.njit(cache=True, inline="always")
+def _gather(dofs, uloc, ue):
+    """ue = the element's entries of the local vector uloc."""
+    for i in range(dofs.shape[0]):
+        ue[i] = uloc[dofs[i]]
+
+
+@numba.njit(cache=True, inline="always")
+def _corners(cv, coords, xc):
+    """xc = the coordinates of the cell's 8 vertices."""
+    for b in range(8):
+        for i in range(3):
+            xc[b, i] = coords[cv[b], i]
+
+
+@numba.njit(cache=True, inline="always")
 def _basis_t(phi_q, dphi_q, invj_q, tb):
     """tb[0] = basis values, tb[1 + d] = physical d/dx_d (4 x 8, so loops over trial nodes
     run over contiguous memory)."""
@@ -372,6 +387,48 @@ _INSERT_CSR = """\
                             missing = True
 """
 
+# The end of every Jacobian element loop (at "# <insert element c>" or "... k>", the name of
+# the element index the ghost list records): the element's blocks go into the CSR values
+# (INSERT_CSR), or are expanded and added by MatSetValuesLocal.
+_INSERT_ELEMENT = """\
+        if mode == INSERT_CSR:
+            # <insert csr>
+            if missing:
+                return MISSING
+            if ghost_rows:
+                ghost[out] = ELEMENT
+                out += 1
+        else:
+            _expand(kb, active, comp, node, ke)
+            for i in range(ndof):
+                ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
+                rows[i] = dofs[i] if ok else -1
+            out |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
+                                        ADD_VALUES)
+"""
+
+# The MatSetValuesLocal entry point over jacobian_cells_aij (at "# <jacobian_cells>").
+_JACOBIAN_CELLS = r'''
+@numba.njit(cache=True)
+def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
+                   invj, wdet, aux_n, aux_c, aux_q, consts, mat):
+    """MatSetValuesLocal(mat, cell dofs, cell dofs, element matrix, ADD_VALUES) per cell."""
+    ei = np.zeros(0, dtype=cell_dofs.dtype)
+    return jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
+                              phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts,
+                              np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
+                              ei, np.zeros(0), np.zeros(0, dtype=np.int64))
+'''
+
+
+def complete_template(source):
+    """A loop template with its shared pieces pasted in (this module's and plexem.fem.mixed's)."""
+    insert = _INSERT_ELEMENT.replace("            # <insert csr>\n", _INSERT_CSR)
+    for element in ("c", "k"):
+        source = source.replace(f"        # <insert element {element}>\n",
+                                insert.replace("ghost[out] = ELEMENT", f"ghost[out] = {element}"))
+    return source.replace("# <jacobian_cells>\n", _JACOBIAN_CELLS)
+
 
 @numba.njit(cache=True)
 def add_diagonal_csr(rows, vals, rowl, cold, ia, ja, a):
@@ -408,8 +465,9 @@ import numba
 import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
 from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
-                              _add_blocks, _aux_t, _basis_t, _expand, _jacobian_scratch,
-                              _position, _search, _solution_t, element_layout)
+                              _add_blocks, _aux_t, _basis_t, _corners, _expand, _gather,
+                              _jacobian_scratch, _position, _search, _solution_t,
+                              element_layout)
 
 
 @numba.njit(cache=True, inline="always")
@@ -576,12 +634,9 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
     for ci in range(cells.shape[0]):
         c = cells[ci]
         cv = cell_vertices[c]
-        for i in range(ndof):
-            ue[i] = uloc[cell_dofs[c, i]]
-            re[i] = 0.0
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        _gather(cell_dofs[c], uloc, ue)
+        re[:] = 0.0
+        _corners(cv, coords, xc)
         for q in range(nq):
             _point(xc, phi[q], gphi, dphi[q], invj[c, q], x)
             _evaluate(c, q, ue, fam, off, stride, phi[q], gphi, aux_n, aux_c, aux_q, cv,
@@ -619,12 +674,9 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
         cv = cell_vertices[c]
         dofs = cell_dofs[c]
         if reads_u or reads_gu:
-            for i in range(ndof):
-                ue[i] = uloc[dofs[i]]
+            _gather(dofs, uloc, ue)
         if reads_x:
-            for b in range(8):
-                for i in range(3):
-                    xc[b, i] = coords[cv[b], i]
+            _corners(cv, coords, xc)
         active[:, :] = False
         for q in range(nq):
             if reads_x:
@@ -636,32 +688,11 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
                 _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
             jacobian_kernel(u, gu, a, ga, x, consts, g0, g1, g2, g3)
             _add_blocks(kb, active, wdet[c, q], fam, tb, g0, g1, g2, g3)
-        if mode == INSERT_CSR:
-            # <insert csr>
-            if missing:
-                return MISSING
-            if ghost_rows:
-                ghost[out] = c
-                out += 1
-        else:
-            _expand(kb, active, comp, node, ke)
-            for i in range(ndof):
-                ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
-                rows[i] = dofs[i] if ok else -1
-            out |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
-                                        ADD_VALUES)
+        # <insert element c>
     return out
 
 
-@numba.njit(cache=True)
-def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-                   invj, wdet, aux_n, aux_c, aux_q, consts, mat):
-    """MatSetValuesLocal(mat, cell dofs, cell dofs, element matrix, ADD_VALUES) per cell."""
-    ei = np.zeros(0, dtype=cell_dofs.dtype)
-    return jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                              phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts,
-                              np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
-                              ei, np.zeros(0), np.zeros(0, dtype=np.int64))
+# <jacobian_cells>
 
 
 @numba.njit(cache=True)
@@ -688,12 +719,9 @@ def residual_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, 
         c = fcells[k]
         lf = lfaces[k]
         cv = cell_vertices[c]
-        for i in range(ndof):
-            ue[i] = uloc[cell_dofs[c, i]]
-            re[i] = 0.0
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        _gather(cell_dofs[c], uloc, ue)
+        re[:] = 0.0
+        _corners(cv, coords, xc)
         for q in range(nq):
             _point(xc, fphi[lf, q], gphi, fdphi[lf, q], finvj[k, q], x)
             _evaluate(c, 0, ue, fam, off, stride, fphi[lf, q], gphi, aux_n, aux_c, aux_q, cv,
@@ -727,12 +755,9 @@ def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, f
         cv = cell_vertices[c]
         dofs = cell_dofs[c]
         if reads_u or reads_gu:
-            for i in range(ndof):
-                ue[i] = uloc[dofs[i]]
+            _gather(dofs, uloc, ue)
         if reads_x:
-            for b in range(8):
-                for i in range(3):
-                    xc[b, i] = coords[cv[b], i]
+            _corners(cv, coords, xc)
         active[:, :] = False
         for q in range(nq):
             if reads_x:
@@ -744,20 +769,7 @@ def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, f
                 _aux_t(c, 0, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
             boundary_jacobian_kernel(u, gu, a, ga, x, fnormal[k, q], consts, g0, g1, g2, g3)
             _add_blocks(kb, active, fda[k, q], fam, tb, g0, g1, g2, g3)
-        if mode == INSERT_CSR:
-            # <insert csr>
-            if missing:
-                return MISSING
-            if ghost_rows:
-                ghost[out] = k
-                out += 1
-        else:
-            _expand(kb, active, comp, node, ke)
-            for i in range(ndof):
-                ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
-                rows[i] = dofs[i] if ok else -1
-            out |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
-                                        ADD_VALUES)
+        # <insert element k>
     return out
 
 
@@ -792,11 +804,8 @@ def functional_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, st
     for ci in range(cells.shape[0]):
         c = cells[ci]
         cv = cell_vertices[c]
-        for i in range(ndof):
-            ue[i] = uloc[cell_dofs[c, i]]
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        _gather(cell_dofs[c], uloc, ue)
+        _corners(cv, coords, xc)
         for q in range(nq):
             _point(xc, phi[q], gphi, dphi[q], invj[c, q], x)
             _evaluate(c, q, ue, fam, off, stride, phi[q], gphi, aux_n, aux_c, aux_q, cv,
@@ -826,11 +835,8 @@ def functional_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam
         c = fcells[k]
         lf = lfaces[k]
         cv = cell_vertices[c]
-        for i in range(ndof):
-            ue[i] = uloc[cell_dofs[c, i]]
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        _gather(cell_dofs[c], uloc, ue)
+        _corners(cv, coords, xc)
         for q in range(nq):
             _point(xc, fphi[lf, q], gphi, fdphi[lf, q], finvj[k, q], x)
             _evaluate(c, 0, ue, fam, off, stride, fphi[lf, q], gphi, aux_n, aux_c, aux_q, cv,
@@ -840,4 +846,4 @@ def functional_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam
     return total
 '''
 
-TEMPLATE = _TEMPLATE.replace("            # <insert csr>\n", _INSERT_CSR)
+TEMPLATE = complete_template(_TEMPLATE)

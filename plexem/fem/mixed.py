@@ -45,7 +45,7 @@ work a scratch array of WORK_SIZE numbers.  ``cell_quantities`` gives Pi_K, the 
 of J and F, for output.
 """
 
-from plexem.fem.loops import _INSERT_CSR
+from plexem.fem.loops import complete_template
 
 WORK_SIZE = 320
 # Columns of cell_quantities' output: Pi (row-major 3 x 3), mean J, mean F (row-major).
@@ -59,8 +59,8 @@ import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
 from plexem.fem.geometry import inv3
 from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
-                              _evaluate_t, _expand, _jacobian_scratch, _point_t, _search,
-                              element_layout)
+                              _corners, _evaluate_t, _expand, _gather, _jacobian_scratch,
+                              _point_t, _search, element_layout)
 
 WORK_SIZE = 320
 # True: the paper's three-field method (Pi in P0, the cell mean of G - p J I); False: the
@@ -118,11 +118,8 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
         c = cells[ci]
         cv = cell_vertices[c]
         dofs = cell_dofs[c]
-        for i in range(ndof):
-            ue[i] = uloc[dofs[i]]
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        _gather(dofs, uloc, ue)
+        _corners(cv, coords, xc)
         Pi[:, :] = 0.0
         bbar[:, :] = 0.0
         vol = 0.0
@@ -200,11 +197,8 @@ def cell_quantities(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, str
         c = cells[ci]
         cv = cell_vertices[c]
         dofs = cell_dofs[c]
-        for i in range(ndof):
-            ue[i] = uloc[dofs[i]]
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        _gather(dofs, uloc, ue)
+        _corners(cv, coords, xc)
         for j in range(out.shape[1]):
             out[c, j] = 0.0
         vol = 0.0
@@ -265,11 +259,8 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
         c = cells[ci]
         cv = cell_vertices[c]
         dofs = cell_dofs[c]
-        for i in range(ndof):
-            ue[i] = uloc[dofs[i]]
-        for b in range(8):
-            for i in range(3):
-                xc[b, i] = coords[cv[b], i]
+        _gather(dofs, uloc, ue)
+        _corners(cv, coords, xc)
         Pi[:, :] = 0.0
         bbar[:, :] = 0.0
         vol = 0.0
@@ -401,35 +392,14 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
             active[i, 3] = True
             active[3, i] = True
         active[3, 3] = False
-        if mode == INSERT_CSR:
-            # <insert csr>
-            if missing:
-                return MISSING
-            if ghost_rows:
-                ghost[out] = c
-                out += 1
-        else:
-            _expand(kb, active, comp, node, ke)
-            for i in range(ndof):
-                ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
-                rows[i] = dofs[i] if ok else -1
-            out |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
-                                        ADD_VALUES)
+        # <insert element c>
     return out
 
 
-@numba.njit(cache=True)
-def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-                   invj, wdet, aux_n, aux_c, aux_q, consts, mat):
-    """MatSetValuesLocal(mat, cell dofs, cell dofs, element matrix, ADD_VALUES) per cell."""
-    ei = np.zeros(0, dtype=cell_dofs.dtype)
-    return jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                              phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts,
-                              np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
-                              ei, np.zeros(0), np.zeros(0, dtype=np.int64))
+# <jacobian_cells>
 '''
 
-TEMPLATE = _TEMPLATE.replace("            # <insert csr>\n", _INSERT_CSR)
+TEMPLATE = complete_template(_TEMPLATE)
 # The Q1/P0 two-field u-p method with full quadrature (Pi = G - p J I pointwise).
 TEMPLATE_TWO_FIELD = TEMPLATE.replace("\nPROJECTED = True\n", "\nPROJECTED = False\n")
 TEMPLATES = {"three_field": TEMPLATE, "two_field": TEMPLATE_TWO_FIELD}
