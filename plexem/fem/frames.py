@@ -29,8 +29,7 @@ of the Cartesian problem are P^T m (plexem.fem.space.FunctionSpace.local_to_glob
 import numpy as np
 
 from plexem.fem.reference import HEX_FACES
-from plexem.mesh import _bulk
-from plexem.mesh.core import set_local_section
+from plexem.mesh.core import sum_over_ranks
 from plexem.petsc import init
 
 PETSc = init()
@@ -55,36 +54,10 @@ def vertex_normals(mesh, label):
         for c in range(4):
             np.add.at(acc[:, :3], verts[:, c], area)
             np.add.at(acc[:, 3], verts[:, c], 1.0)
-    acc = _sum_over_ranks(mesh, acc)
+    acc = sum_over_ranks(mesh.dm, mesh.vstart, mesh.vend, acc)
     verts = np.flatnonzero(acc[:, 3] > 0)
     n = acc[verts, :3]
     return verts, n / np.linalg.norm(n, axis=1)[:, None]
-
-
-def _sum_over_ranks(mesh, acc):
-    """Per-vertex sums of ``acc`` (nverts x k) over the ranks sharing each vertex."""
-    if mesh.comm.size == 1:
-        return acc
-    dm = mesh.dm
-    k = acc.shape[1]
-    sec = PETSc.Section().create(comm=dm.comm)
-    sec.setChart(*dm.getChart())
-    _bulk.set_dofs(sec, mesh.vstart, mesh.vend, k)
-    sec.setUp()
-    vdm = dm.clone()
-    set_local_section(vdm, sec)
-    loc = vdm.createLocalVec()
-    offs = _bulk.range_offsets(sec, mesh.vstart, mesh.vend).astype(np.int64)
-    idx = offs[:, None] + np.arange(k)[None, :]
-    loc.getArray()[idx] = acc
-    glob = vdm.createGlobalVec()
-    glob.zeroEntries()
-    vdm.localToGlobal(loc, glob, addv=PETSc.InsertMode.ADD_VALUES)
-    vdm.globalToLocal(glob, loc, addv=PETSc.InsertMode.INSERT_VALUES)
-    out = loc.getArray(readonly=True)[idx].copy()
-    for obj in (loc, glob, vdm, sec):
-        obj.destroy()
-    return out
 
 
 def axis_of(normals):

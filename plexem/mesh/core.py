@@ -38,6 +38,34 @@ def get_local_section(dm):
     return getter()
 
 
+def sum_over_ranks(dm, pstart, pend, values):
+    """Sums of the per-point ``values`` ((pend - pstart) x k, or a vector) of the points
+    pstart..pend over the ranks that share each point: one DMLocalToGlobal (ADD) and back
+    through a point section of k dofs.  A new array; ``values`` itself on one rank."""
+    if dm.comm.size == 1:
+        return values
+    vals = np.asarray(values, dtype=float)
+    k = 1 if vals.ndim == 1 else vals.shape[1]
+    sec = PETSc.Section().create(comm=dm.comm)
+    sec.setChart(*dm.getChart())
+    _bulk.set_dofs(sec, pstart, pend, k)
+    sec.setUp()
+    pdm = dm.clone()
+    set_local_section(pdm, sec)
+    loc = pdm.createLocalVec()
+    offs = _bulk.range_offsets(sec, pstart, pend).astype(np.int64)
+    idx = offs if vals.ndim == 1 else offs[:, None] + np.arange(k)[None, :]
+    loc.getArray()[idx] = vals
+    glob = pdm.createGlobalVec()
+    glob.zeroEntries()
+    pdm.localToGlobal(loc, glob, addv=PETSc.InsertMode.ADD_VALUES)
+    pdm.globalToLocal(glob, loc, addv=PETSc.InsertMode.INSERT_VALUES)
+    out = loc.getArray(readonly=True)[idx].copy()
+    for obj in (loc, glob, pdm, sec):
+        obj.destroy()
+    return out
+
+
 def stratum(dm, name, value=1):
     """Points of label ``name`` with ``value`` on this rank, as an int array (empty if none).
 
@@ -196,23 +224,7 @@ class Mesh:
         dm = self.dm
         fstart, fend = dm.getHeightStratum(1)
         sizes = _bulk.support_sizes(dm, fstart, fend).astype(float)
-        if self.comm.size > 1:
-            sec = PETSc.Section().create(comm=dm.comm)
-            sec.setChart(*dm.getChart())
-            _bulk.set_dofs(sec, fstart, fend, 1)
-            sec.setUp()
-            fdm = dm.clone()
-            set_local_section(fdm, sec)
-            loc = fdm.createLocalVec()
-            offs = _bulk.range_offsets(sec, fstart, fend).astype(np.int64)
-            loc.getArray()[offs] = sizes
-            glob = fdm.createGlobalVec()
-            glob.zeroEntries()
-            fdm.localToGlobal(loc, glob, addv=PETSc.InsertMode.ADD_VALUES)
-            fdm.globalToLocal(glob, loc, addv=PETSc.InsertMode.INSERT_VALUES)
-            sizes = loc.getArray(readonly=True)[offs].copy()
-            for obj in (loc, glob, fdm, sec):
-                obj.destroy()
+        sizes = sum_over_ranks(dm, fstart, fend, sizes)
         self._bmask = sizes == 1
         return self._bmask
 
