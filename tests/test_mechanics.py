@@ -178,6 +178,17 @@ def test_homogeneous_deformation_is_reproduced(name):
     assert np.abs(ms.cell_fields()["stress"] - G.ravel()).max() < 1e-8 * np.abs(G).max()
 
 
+def _taylor_slopes(ms, u, du):
+    """Taylor remainder slopes of the solver's residual and assembled Jacobian at u along du."""
+    def residual(x, r):
+        ms._residual(ms.snes, x, r)
+
+    def jacobian(x, _):
+        return ms.form.assemble_jacobian(x, ms.matrix)
+
+    return taylor_test(residual, jacobian, u, du)[2]
+
+
 @pytest.mark.parallel
 @pytest.mark.parametrize("formulation", FORMULATIONS)
 @pytest.mark.parametrize("name", MATERIALS)
@@ -202,14 +213,7 @@ def test_jacobian_taylor_slope_two(name, formulation):
     # entries of 1 the 2-rank draw gave slopes 1.83, 1.87, 1.92, 1.96 (rising to 2: exact
     # Jacobian, pre-asymptotic first steps).
     du.setArray(0.1 * rng.standard_normal(du.getLocalSize()))
-
-    def residual(x, r):
-        ms._residual(ms.snes, x, r)
-
-    def jacobian(x, _):
-        return ms.form.assemble_jacobian(x, ms.matrix)
-
-    _, err, slopes, _ = taylor_test(residual, jacobian, u, du)
+    slopes = _taylor_slopes(ms, u, du)
     assert slopes.min() > 1.9, slopes
 
 
@@ -501,14 +505,7 @@ def test_jacobian_taylor_slope_two_with_normal_conditions(formulation):
         "pressure": lambda x: 0.2 * np.cos(4 * x[:, 0])})
     du = u.duplicate()
     du.setArray(rng.standard_normal(du.getLocalSize()))
-
-    def residual(x, r):
-        ms._residual(ms.snes, x, r)
-
-    def jacobian(x, _):
-        return ms.form.assemble_jacobian(x, ms.matrix)
-
-    _, err, slopes, _ = taylor_test(residual, jacobian, u, du)
+    slopes = _taylor_slopes(ms, u, du)
     assert slopes.min() > 1.9, slopes
 
 
