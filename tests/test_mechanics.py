@@ -30,7 +30,11 @@ def _kernels(name):
 
 def _constants(name, active_strain=1.0, active_stress=0.0):
     prm = materials.parameter_array(materials.get(name))
-    return np.concatenate([[active_strain, 0.9, 5.0, active_stress, 0.0], prm])
+    k = np.zeros(he.K_MATERIAL + len(prm))
+    k[[he.K_ACTIVE_STRAIN, he.K_GAMMA0, he.K_K0, he.K_ACTIVE_STRESS]] = \
+        active_strain, 0.9, 5.0, active_stress
+    k[he.K_MATERIAL:] = prm
+    return k
 
 
 def _random_frame(rng):
@@ -320,6 +324,22 @@ def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
     assert (out / "mms_ring_errors.png").exists()
 
 
+def _by_coordinates(ms):
+    """(nodal displacements, cell pressures) of all ranks, sorted by vertex coordinates and
+    cell centroids: two distributions of the same mesh may place and order them
+    differently."""
+    mesh = ms.mesh
+    comm = mesh.comm
+    centroids = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
+    out = []
+    for x, v in ((mesh.coordinates, ms.displacement()), (centroids, ms.pressure())):
+        x = np.concatenate(comm.allgather(np.round(x, 9)))
+        v = np.concatenate(comm.allgather(v))
+        x, first = np.unique(x, axis=0, return_index=True)
+        out.append(v[first])
+    return out
+
+
 @pytest.mark.parallel
 def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     """run/mech.opts (FGMRES, Schur fieldsplit, GAMG with the rigid-body near-null space on
@@ -333,13 +353,7 @@ def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
             ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
             ms.solve()
             assert ms.snes.getKSP().getPC().getType() == opts.get("mech_pc_type", "lu")
-        # Two distributions of the same mesh may place and order the vertices differently:
-        # gather every rank's vertices and sort the displacements by coordinates.
-        comm = mesh.comm
-        x = np.concatenate(comm.allgather(np.round(mesh.coordinates, 9)))
-        u = np.concatenate(comm.allgather(ms.displacement()))
-        x, first = np.unique(x, axis=0, return_index=True)
-        return u[first], ms.ksp_iterations
+        return _by_coordinates(ms)[0], ms.ksp_iterations
 
     fs = dict(options_from_file("run/mech_newton.opts"))
     fs.update(options_from_file("run/mech.opts"))
@@ -350,6 +364,122 @@ def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     u_lu, _ = solve({"mech_snes_linf_atol": "1e-10", "mech_load_steps": fs["mech_load_steps"]})
     assert np.abs(u_fs - u_lu).max() < 1e-7
     assert sum(ksp) > 0
+
+
+@pytest.mark.parallel
+def test_augmented_lagrangian_keeps_the_solution_and_the_taylor_slope():
+    """-mech_augmented_lagrangian gamma shifts p by -gamma times each cell's mean volume
+    change, which is zero at every solution: the Newton solution (u, p) is the one without
+    it to 1e-8, its Jacobian passes the Taylor test, and with gamma = 2 mu the
+    displacement block of the neo-Hookean cube (negative bulk stiffness -mu from the rest
+    pressure) becomes positive definite: CG breaks down on it without, converges with."""
+    def solve(**opts):
+        mesh = _box(3)
+        with petsc_options(**TIGHT, **opts):
+            ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs(), material="neo_hookean")
+            ms.set_activation(-0.08 * (1 + mesh.coordinates[:, 1]))
+            ms.solve()
+        return ms
+
+    plain, al = solve(), solve(mech_augmented_lagrangian="2.0")
+    assert al.constants[he.K_AUGMENTED] == 2.0
+    (u0, p0), (u1, p1) = _by_coordinates(plain), _by_coordinates(al)
+    assert np.abs(u0 - u1).max() < 1e-8
+    assert np.abs(p0 - p1).max() < 1e-8
+    assert np.abs(u0).max() > 1e-2  # it did deform
+    # Taylor test at a state off the solution (the shift is not zero there).
+    u = al.space.interpolate({
+        "displacement": lambda x: 0.05 * np.sin(3 * x + np.array([0.3, 1.1, 2.0])),
+        "pressure": lambda x: 0.2 * np.cos(2 * x[:, 0])})
+    du = u.duplicate()
+    rng = np.random.default_rng(5 + al.mesh.comm.rank)
+    du.setArray(0.1 * rng.standard_normal(du.getLocalSize()))
+    slopes = _taylor_slopes(al, u, du)
+    assert slopes.min() > 1.9, slopes
+
+    def cg_on_displacement_block(ms):
+        ms.form.assemble_jacobian(ms.solution, ms.matrix)
+        block = ms.matrix.createSubMatrix(ms.is_displacement, ms.is_displacement)
+        block.setNearNullSpace(ms.near_nullspace)
+        ksp = PETSc.KSP().create(comm=block.getComm())
+        ksp.setOperators(block)
+        ksp.setType("cg")
+        ksp.getPC().setType("none")
+        ksp.setTolerances(rtol=1e-8, max_it=2000)
+        b = block.createVecLeft()
+        b.set(1.0)
+        x = b.duplicate()
+        ksp.solve(b, x)
+        smallest = None
+        assert block.isSymmetric(1e-10)
+        if block.getComm().getSize() == 1:
+            smallest = np.linalg.eigvalsh(block.convert("dense").getDenseArray()).min()
+        return ksp.getConvergedReason(), smallest
+
+    reason, smallest = cg_on_displacement_block(plain)
+    assert reason < 0 and (smallest is None or smallest < 0)
+    reason, smallest = cg_on_displacement_block(al)
+    assert reason > 0 and (smallest is None or smallest > 0)
+
+
+def test_augmented_lagrangian_input_is_checked():
+    mesh = _box(2)
+    with petsc_options(mech_augmented_lagrangian="1.0"), \
+            pytest.raises(MechanicsError, match="-mech_augmented_lagrangian needs "
+                                                "-mech_formulation two_field"):
+        MechanicsSolver(mesh, _fibres(mesh), formulation="three_field")
+    with petsc_options(mech_augmented_lagrangian="-1.0"), \
+            pytest.raises(Exception, match="-mech_augmented_lagrangian: must be"):
+        MechanicsSolver(mesh, _fibres(mesh))
+
+
+def test_cholesky_is_refused_for_a_non_symmetric_jacobian():
+    """LDL^T (run/mech_cholesky.opts) needs a symmetric Jacobian: the two-field method with
+    rollers has one (checked on the assembled matrix), a follower pressure or a Robin spring
+    (checked too) does not, and the solver refuses them naming the reason."""
+    mesh = _box(2)
+    for extra, symmetric in (([], True), ([BoundaryCondition("robin", "xmax", 0.5)], False),
+                             ([BoundaryCondition("pressure", "xmax", 0.5)], False)):
+        ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs() + extra)
+        assert ms.symmetric_jacobian == symmetric
+        ms.set_activation(np.full(mesh.num_vertices, -0.05))
+        ms._update_loads()
+        u = ms.space.interpolate({"displacement": lambda x: 0.05 * np.sin(3 * x),
+                                  "pressure": lambda x: 0.2 * np.cos(2 * x[:, 0])})
+        ms.form.assemble_jacobian(u, ms.matrix)
+        assert ms.matrix.isSymmetric(1e-10) == symmetric
+        if not symmetric:
+            with petsc_options(mech_pc_type="cholesky"), \
+                    pytest.raises(MechanicsError, match="needs a symmetric Jacobian"):
+                MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs() + extra)
+
+
+@pytest.mark.parallel
+def test_fieldsplit_with_augmented_lagrangian_and_pressure_mass_agrees_with_direct():
+    """The augmented-Lagrangian fieldsplit (-mech_augmented_lagrangian gamma, Schur
+    complement preconditioned by -W/(gamma + mu), W the P0 pressure mass) on the neo-Hookean
+    cube converges to the MUMPS solution."""
+    from helpers import options_from_file
+
+    def solve(opts):
+        mesh = _box(4)
+        with petsc_options(**opts):
+            ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs(), material="neo_hookean")
+            ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
+            ms.solve()
+        return _by_coordinates(ms)[0], ms
+
+    fs = dict(options_from_file("run/mech_newton.opts"))
+    fs.update(options_from_file("run/mech.opts"))
+    fs.pop("options_file")
+    fs.update(mech_ksp_rtol="1e-10", mech_snes_linf_atol="1e-10",
+              mech_augmented_lagrangian="2.0", mech_schur_pressure_mass="3.0",
+              mech_ksp_gmres_restart="200")
+    u_fs, ms = solve(fs)
+    assert ms.schur_preconditioner.getDiagonal().max()[1] < 0
+    u_lu, _ = solve({"mech_snes_linf_atol": "1e-10", "mech_load_steps": fs["mech_load_steps"]})
+    assert np.abs(u_fs - u_lu).max() < 1e-7
+    assert sum(ms.ksp_iterations) > 0
 
 
 def test_cantilever_tip_converges_under_refinement(tmp_path):

@@ -33,6 +33,12 @@ dofs, like one-point integration: the Q1 hourglass modes have no stiffness.  Mea
 singular values of the three-field Jacobian at rest are zero (1e-17), none of the
 two-field one (smallest 2.2e-3, condition number 6.3e3).
 
+Augmented Lagrangian (two-field only, ``with_augmented_lagrangian``): with gamma > 0 the
+stress sees the pressure p - gamma e_K, e_K = (int_K (J - 1))/|K|, i.e. the energy gains
+gamma/2 sum_K |K| e_K^2.  The P0 constraint makes every e_K zero at a solution, so the
+solution is unchanged; the element Jacobian gains gamma/|K| (int_K J beta_a)(int_K J beta_b)
+(a positive bulk stiffness for the displacement block's preconditioner).
+
 The loops are those of plexem.fem.loops (same entry-point names and arguments, so
 plexem.fem.assembly.Form runs them with ``template=TEMPLATE``) and never know the law: the
 pointwise kernels are
@@ -66,6 +72,9 @@ WORK_SIZE = 320
 # True: the paper's three-field method (Pi in P0, the cell mean of G - p J I); False: the
 # two-field variant (Pi = G - p J I at each quadrature point).  Set by TEMPLATE_TWO_FIELD.
 PROJECTED = True
+# Index of the augmented-Lagrangian coefficient gamma in the constants (-1: none), set by
+# with_augmented_lagrangian.  Two-field only (see the module doc).
+K_AUGMENTED = -1
 
 
 @numba.njit(cache=True, inline="always")
@@ -113,6 +122,8 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
     beta_q = np.empty((8, 3))
     work = np.empty(WORK_SIZE)
     re = np.zeros(ndof)
+    sj = np.zeros((8, 3))
+    gamma = consts[K_AUGMENTED] if K_AUGMENTED >= 0 else 0.0
     jmin = np.inf
     for ci in range(cells.shape[0]):
         c = cells[ci]
@@ -147,6 +158,7 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
                         for m in range(3):
                             s += (G[i, m] - (u[3] * J if i == m else 0.0)) * beta_q[a_, m]
                         re[off[i] + a_ * stride[i]] += w * s
+                        sj[a_, i] += w * J * beta_q[a_, i]
             vol += w
             jint += w * J
             rp -= w * (J - 1.0)
@@ -164,11 +176,14 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
                         s += Pi[i, m] * bbar[a_, m]
                     rloc[dofs[off[i] + a_ * stride[i]]] += s
         else:
+            # Augmented Lagrangian: p -> p - gamma (int_K (J - 1)) / |K|.
+            shift = gamma * (jint - vol) / vol
             for a_ in range(8):
                 for i in range(3):
                     j = off[i] + a_ * stride[i]
-                    rloc[dofs[j]] += re[j]
+                    rloc[dofs[j]] += re[j] + shift * sj[a_, i]
                     re[j] = 0.0
+                    sj[a_, i] = 0.0
         rloc[dofs[off[3]]] += rp
     return jmin
 
@@ -254,6 +269,7 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
     gradt = np.empty((3, 8))
     finvq = np.empty((nq, 3, 3))
     have_o = ia_o.shape[0] > 0
+    gamma = consts[K_AUGMENTED] if K_AUGMENTED >= 0 else 0.0
     out = 0
     for ci in range(cells.shape[0]):
         c = cells[ci]
@@ -297,6 +313,10 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
                 Pi[i, m] /= vol
             Pi[i, i] -= p * jbar
         if not PROJECTED:
+            # Augmented Lagrangian (module doc): the pressure seen by the stress is shifted
+            # by -gamma times the cell's mean volume change, whose derivative adds
+            # gamma/|K| (int J beta_a,i)(int J beta_b,k) below.
+            p -= gamma * (jint - vol) / vol
             # Two-field variant: every term at its own point.  With wb = w beta, P = G - p J I
             # and beta_b = F^-T grad N_b, the three terms of K[i, k, a, b] (material, and the
             # two from P F^-T) are all of the form sum_L T[a, i, k, L] dN_b/dX_L:
@@ -345,6 +365,14 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
                 for i in range(3):
                     for a_ in range(8):
                         kb[i, 3, a_, 0] -= jq[q] * wbeta[a_, i]
+            if gamma != 0.0:
+                gv = gamma / vol
+                for i in range(3):
+                    for kc in range(i, 3):
+                        for a_ in range(8):
+                            t = gv * kb[i, 3, a_, 0]
+                            for b in range(8):
+                                kb[i, kc, a_, b] += t * kb[kc, 3, b, 0]
             for i in range(3):
                 for kc in range(i + 1, 3):
                     for a_ in range(8):
@@ -403,3 +431,8 @@ TEMPLATE = complete_template(_TEMPLATE)
 # The Q1/P0 two-field u-p method with full quadrature (Pi = G - p J I pointwise).
 TEMPLATE_TWO_FIELD = TEMPLATE.replace("\nPROJECTED = True\n", "\nPROJECTED = False\n")
 TEMPLATES = {"three_field": TEMPLATE, "two_field": TEMPLATE_TWO_FIELD}
+
+
+def with_augmented_lagrangian(template, index):
+    """``template`` reading the augmented-Lagrangian coefficient gamma from consts[index]."""
+    return template.replace("\nK_AUGMENTED = -1\n", f"\nK_AUGMENTED = {index}\n")

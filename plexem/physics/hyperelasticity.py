@@ -35,7 +35,9 @@ import numba
 import numpy as np
 
 # Layout of the constants array of the mechanics kernels.
-K_ACTIVE_STRAIN, K_GAMMA0, K_K0, K_ACTIVE_STRESS, K_P_REF, K_MATERIAL = range(6)
+# K_AUGMENTED: the augmented-Lagrangian coefficient of the two-field loop (plexem.fem.mixed),
+# read by the loop, not by these kernels.
+K_ACTIVE_STRAIN, K_GAMMA0, K_K0, K_ACTIVE_STRESS, K_P_REF, K_AUGMENTED, K_MATERIAL = range(7)
 # Layout of the per-point auxiliary array: xi, then the frame (f0, s0, n0: 9).
 A_XI, A_FRAME, NAUX = 0, 1, 10
 # (i, j) frame pairs of the six components c_k.

@@ -22,6 +22,21 @@ Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
                                 Jacobian is singular at a stress-free state (hourglass modes,
                                 see plexem.fem.mixed), so Newton from rest needs luck
 
+  -mech_augmented_lagrangian 0  gamma (kPa, two_field only): the stress sees the pressure
+                                p - gamma (int_K (J - 1))/|K| in each cell K.  The shift is
+                                zero at every discrete solution (the P0 constraint makes each
+                                cell's mean J - 1 vanish), so (u, p) are unchanged; the
+                                displacement block gains gamma B^T W^-1 B (W the P0 mass, the
+                                cell volumes), a positive bulk stiffness.  Laws with a
+                                spherical rest stress (neo-Hookean, Holzapfel-Ogden's a) have
+                                a negative bulk stiffness -p_ref there without it, and an
+                                indefinite displacement block that CG and AMG smoothers break
+                                down on; gamma > p_ref makes it positive definite.
+  -mech_schur_pressure_mass 0   s (kPa): precondition the Schur complement by -W/s (W the P0
+                                pressure mass), the augmented-Lagrangian choice
+                                s = gamma + shear modulus; 0: PETSc's
+                                -mech_pc_fieldsplit_schur_precondition decides
+
 Linear solves: when the PC is fieldsplit, the splits are named ``displacement`` and
 ``pressure``, and the displacement split carries the rigid-body near-null space (from the
 coordinates of its dofs), which GAMG uses.  run/mech.opts has the documented default.
@@ -106,6 +121,13 @@ class MechanicsSolver(NonlinearSolver):
             raise MechanicsError(f"-{prefix}formulation: unknown '{self.formulation}' "
                                  f"(known: {', '.join(mixed.TEMPLATES)})")
         template = mixed.TEMPLATES[self.formulation]
+        self.augmented_lagrangian = options.get_real(prefix + "augmented_lagrangian", 0.0,
+                                                     nonnegative=True)
+        if self.augmented_lagrangian > 0.0:
+            if self.formulation != "two_field":
+                raise MechanicsError(f"-{prefix}augmented_lagrangian needs -{prefix}formulation "
+                                     f"two_field (got {self.formulation})")
+            template = mixed.with_augmented_lagrangian(template, he.K_AUGMENTED)
         # Arguments win over options; options over the laws' defaults.
         material = material or options.get_string(prefix + "material", "holzapfel_ogden")
         active = active or options.get_string(prefix + "active_model", "strain")
@@ -129,6 +151,7 @@ class MechanicsSolver(NonlinearSolver):
         consts[he.K_GAMMA0] = act[I_GAMMA0]
         consts[he.K_K0] = act[I_K0]
         consts[he.K_ACTIVE_STRESS] = active_stress_scale if active == "stress" else 0.0
+        consts[he.K_AUGMENTED] = self.augmented_lagrangian
         consts[he.K_MATERIAL:] = prm
         self.stress_residual, self.stress_jacobian = specialise(
             he.KERNEL_TEMPLATE, {"material_energy": self.material.energy},
@@ -164,15 +187,16 @@ class MechanicsSolver(NonlinearSolver):
         super().__init__(form, prefix, base)
         pc = self.snes.getKSP().getPC()
         # The Jacobian is symmetric for the two-field u-p method of a hyperelastic law with
-        # conservative loads; a follower pressure (and the three-field method, whose
+        # conservative loads; a follower pressure, the Robin springs (their traction
+        # -eta cof(F) u is not the gradient of an energy) and the three-field method (whose
         # pressure rows and columns differ) make it non-symmetric.
         self.symmetric_jacobian = self.formulation == "two_field" and \
-            not any(bc.kind == "pressure" for bc in self.bcs)
+            not any(bc.kind in ("pressure", "robin") for bc in self.bcs)
         if pc.getType() == "cholesky" and not self.symmetric_jacobian:
             raise MechanicsError(
                 f"-{prefix}pc_type cholesky needs a symmetric Jacobian, and this one is not "
                 f"(formulation {self.formulation}"
-                f"{', follower pressure' if self.formulation == 'two_field' else ''}): "
+                f"{', follower pressure or Robin springs' if self.formulation == 'two_field' else ''}): "
                 f"use -{prefix}pc_type lu (run/mech_direct.opts)")
         if pc.getType() in ("lu", "cholesky") and \
                 not PETSc.Options().hasName(prefix + "pc_factor_mat_solver_type"):
@@ -356,6 +380,31 @@ class MechanicsSolver(NonlinearSolver):
         if pc.getType() == PETSc.PC.Type.FIELDSPLIT:
             pc.setFieldSplitIS(("displacement", self.is_displacement),
                                ("pressure", self.is_pressure))
+            scale = options.get_real(self.prefix + "schur_pressure_mass", 0.0, nonnegative=True)
+            if scale > 0.0:
+                self.schur_preconditioner = self._pressure_mass(-1.0 / scale)
+                pc.setFieldSplitSchurPreType(PETSc.PC.SchurPreType.USER,
+                                             self.schur_preconditioner)
+
+    def _pressure_mass(self, factor):
+        """factor times the P0 pressure mass matrix (the cell volumes, diagonal) on the
+        owned pressure dofs."""
+        s = self.space
+        lvec = s.create_local_vec()
+        gvec = s.create_global_vec()
+        lvec.zeroEntries()
+        lvec.getArray()[s.field_offsets(1)] = factor * self.form.geometry.wdet.sum(axis=1)
+        s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
+        sub = gvec.getSubVector(self.is_pressure)
+        diag = sub.copy()
+        gvec.restoreSubVector(self.is_pressure, sub)
+        n = diag.getLocalSize()
+        mat = PETSc.Mat().createAIJ(((n, PETSc.DECIDE), (n, PETSc.DECIDE)), nnz=(1, 0),
+                                    comm=s.dm.comm)
+        mat.setUp()
+        mat.setDiagonal(diag)
+        mat.assemble()
+        return mat
 
     # -- callbacks ------------------------------------------------------------------------
     def _residual(self, snes, x, f):
