@@ -18,6 +18,7 @@ import numba
 import numpy as np
 
 from plexem.physics.hyperelasticity import cofactor
+from plexem.physics.kernel_blocks import zero_jacobian_blocks, zero_residual_blocks
 
 # Constants of the kernels.
 P_PRESSURE = 0
@@ -36,27 +37,6 @@ def _cofactor(gu, cof):
 
 
 @numba.njit(cache=True, inline="always")
-def _zero(f0, f1):
-    for c in range(f0.shape[0]):
-        f0[c] = 0.0
-        for d in range(3):
-            f1[c, d] = 0.0
-
-
-@numba.njit(cache=True, inline="always")
-def _zero_jacobian(g0, g1, g2, g3):
-    nc = g0.shape[0]
-    for c in range(nc):
-        for e in range(nc):
-            g0[c, e] = 0.0
-            for d in range(3):
-                g1[c, e, d] = 0.0
-                g2[c, e, d] = 0.0
-                for f in range(3):
-                    g3[c, e, d, f] = 0.0
-
-
-@numba.njit(cache=True, inline="always")
 def _cofactor_derivative_times(cof, J, w, g1, scale):
     """g1[i, k, L] += scale * sum_A d cof_iA / dF_kL w_A."""
     cw = (cof[0, 0] * w[0] + cof[0, 1] * w[1] + cof[0, 2] * w[2],
@@ -72,7 +52,7 @@ def _cofactor_derivative_times(cof, J, w, g1, scale):
 def follower_pressure_residual(u, gu, a, ga, x, n, k, f0, f1):
     cof = gu[0:3, 0:3].copy()
     _cofactor(gu, cof)
-    _zero(f0, f1)
+    zero_residual_blocks(f0, f1)
     pn = k[P_PRESSURE]
     for i in range(3):
         f0[i] = pn * (cof[i, 0] * n[0] + cof[i, 1] * n[1] + cof[i, 2] * n[2])
@@ -82,7 +62,7 @@ def follower_pressure_residual(u, gu, a, ga, x, n, k, f0, f1):
 def follower_pressure_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
     cof = gu[0:3, 0:3].copy()
     J = _cofactor(gu, cof)
-    _zero_jacobian(g0, g1, g2, g3)
+    zero_jacobian_blocks(g0, g1, g2, g3)
     _cofactor_derivative_times(cof, J, n, g1, k[P_PRESSURE])
 
 
@@ -99,7 +79,7 @@ def robin_eta(x, k):
 def robin_residual(u, gu, a, ga, x, n, k, f0, f1):
     cof = gu[0:3, 0:3].copy()
     _cofactor(gu, cof)
-    _zero(f0, f1)
+    zero_residual_blocks(f0, f1)
     eta = robin_eta(x, k)
     for i in range(3):
         f0[i] = eta * (cof[i, 0] * u[0] + cof[i, 1] * u[1] + cof[i, 2] * u[2])
@@ -109,7 +89,7 @@ def robin_residual(u, gu, a, ga, x, n, k, f0, f1):
 def robin_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
     cof = gu[0:3, 0:3].copy()
     J = _cofactor(gu, cof)
-    _zero_jacobian(g0, g1, g2, g3)
+    zero_jacobian_blocks(g0, g1, g2, g3)
     eta = robin_eta(x, k)
     for i in range(3):
         for kc in range(3):
@@ -119,6 +99,6 @@ def robin_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
 
 @numba.njit(cache=True)
 def traction_residual(u, gu, a, ga, x, n, k, f0, f1):
-    _zero(f0, f1)
+    zero_residual_blocks(f0, f1)
     for i in range(3):
         f0[i] = -k[T_TRACTION + i]

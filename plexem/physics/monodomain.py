@@ -13,6 +13,7 @@ import numba
 import numpy as np
 
 from plexem.physics.diffusion import DIFFUSION, diffusion_tensor
+from plexem.physics.kernel_blocks import zero_jacobian_blocks, zero_residual_blocks
 
 SHIFT = len(DIFFUSION.names)
 MASS = SHIFT + 1
@@ -36,10 +37,7 @@ def residual(u, gu, a, ga, x, k, f0, f1):
     dD = np.empty((3, 3))
     _fibre_and_F(a, fib, F)
     diffusion_tensor(u[0], F, fib, k, D, dD)
-    for c in range(f0.shape[0]):
-        f0[c] = 0.0
-        for d in range(3):
-            f1[c, d] = 0.0
+    zero_residual_blocks(f0, f1)
     for d in range(3):
         f1[0, d] = D[d, 0] * gu[0, 0] + D[d, 1] * gu[0, 1] + D[d, 2] * gu[0, 2]
 
@@ -53,15 +51,7 @@ def jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
     dD = np.empty((3, 3))
     _fibre_and_F(a, fib, F)
     diffusion_tensor(u[0], F, fib, k, D, dD)
-    n = g0.shape[0]
-    for c in range(n):
-        for e in range(n):
-            g0[c, e] = 0.0
-            for d in range(3):
-                g1[c, e, d] = 0.0
-                g2[c, e, d] = 0.0
-                for f in range(3):
-                    g3[c, e, d, f] = 0.0
+    zero_jacobian_blocks(g0, g1, g2, g3)
     g0[0, 0] = k[SHIFT] * k[MASS]
     for d in range(3):
         g2[0, 0, d] = dD[d, 0] * gu[0, 0] + dD[d, 1] * gu[0, 1] + dD[d, 2] * gu[0, 2]
