@@ -562,23 +562,17 @@ def test_normal_condition_on_curved_faces_reproduces_a_homogeneous_deformation()
     _pin(mesh)
     bcs = [BoundaryCondition("normal", lab, value=g) for lab in ("inner", "outer", "bottom")]
     bcs.append(BoundaryCondition("dirichlet", "pin", value=exact))
-    holder = {}
-
-    def loads(factor):
-        vec = holder["load"].copy()
-        vec.scale(factor)
-        return vec
-
     with petsc_options(**TIGHT):
-        ms = MechanicsSolver(mesh, _ring_fibres(mesh), bcs, material="neo_hookean", loads=loads)
+        ms = MechanicsSolver(mesh, _ring_fibres(mesh), bcs, material="neo_hookean")
         a = np.zeros(he.NAUX)
         a[he.A_FRAME:he.A_FRAME + 9] = FRAME
         G = np.zeros((3, 3))
         ms.stress_residual(F0, a, np.zeros(3), ms.constants, G, np.zeros(he.WORK_SIZE))
         P = G @ np.linalg.inv(F0).T
-        holder["load"] = ms.space.create_global_vec()
+        load = ms.space.create_global_vec()
         Form(ms.space, _constant_stress_load, None, constants=P.ravel()).assemble_residual(
-            ms.solution, holder["load"])
+            ms.solution, load)
+        ms.set_body_load(load)
         ms.solve()
     assert mesh.comm.allreduce(len(ms.space.frame_dofs)) > 0  # curved: a change of basis
     u = ms.displacement()

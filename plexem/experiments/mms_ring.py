@@ -76,14 +76,7 @@ def solve_level(mesh, material, amplitude=1.0):
     bcs = [BoundaryCondition("normal", lab, value=exact_normal) for lab in ("inner", "outer")]
     _label_key(mesh)
     bcs.append(BoundaryCondition("dirichlet", "key", value=exact))
-    holder = {}
-
-    def loads(factor):
-        vec = holder["load"].copy()
-        vec.scale(factor)
-        return vec
-
-    ms = MechanicsSolver(mesh, fibres, bcs, material=material, loads=loads)
+    ms = MechanicsSolver(mesh, fibres, bcs, material=material)
     kernels = dict(zip(ENTRIES, specialise(mms.KERNEL_TEMPLATE,
                                            {"stress_kernel": ms.stress_residual}, ENTRIES)))
     consts = np.append(ms.constants, amplitude)
@@ -91,7 +84,7 @@ def solve_level(mesh, material, amplitude=1.0):
                      aux=ms.aux, quadrature_order=3)
     load = ms.space.create_global_vec()
     load_form.assemble_residual(ms.solution, load)
-    holder["load"] = load
+    ms.set_body_load(load)
     # Start from the interpolant of the exact displacement and pressure scaled by the
     # first load factor: Newton then follows the load path.
     its = ms.solve(where=f"on mesh {mesh.name} ({mesh.num_global_cells} cells)")

@@ -106,14 +106,13 @@ class MechanicsSolver(NonlinearSolver):
     material   a name of plexem.physics.materials, ``material_values`` overriding defaults
     active     'strain' (paper), 'stress' (T_a = -active_stress_scale * xi along f0), 'none'
     activation_values  overrides of plexem.physics.activation.ACTIVATION (gamma0, K0)
-    loads      extra right-hand side: a function (load factor) -> global Vec (or None)
-               subtracted from the residual (manufactured solutions)
+    Body loads (manufactured solutions): ``set_body_load(vec)``, a global Vec subtracted
+    from the residual times the load factor.
     """
 
     def __init__(self, mesh, fibres, bcs=(), material=None, material_values=None,
                  active=None, active_stress_scale=None, activation_values=None,
-                 prefix="mech_", quadrature_order=2, loads=None, defaults=None,
-                 formulation=None):
+                 prefix="mech_", quadrature_order=2, defaults=None, formulation=None):
         self.mesh = mesh
         self.formulation = formulation or options.get_string(
             prefix + "formulation", "two_field", choices=tuple(mixed.TEMPLATES))
@@ -160,7 +159,7 @@ class MechanicsSolver(NonlinearSolver):
         self.constants = consts
         self.bcs = list(bcs)
         self.load_factor = 1.0
-        self.loads = loads
+        self.body_load = None
         self._check_fibres(fibres)
         self._xi_full = np.zeros(mesh.num_vertices)
         dirichlet = self._dirichlet_conditions()
@@ -418,10 +417,8 @@ class MechanicsSolver(NonlinearSolver):
             lib = ctypes.CDLL(_libpetsc_path())
             lib.SNESSetFunctionDomainError(ctypes.c_void_p(snes.handle))
             return
-        if self.loads is not None:
-            load = self.loads(self.load_factor)
-            if load is not None:
-                f.axpy(-1.0, load)
+        if self.body_load is not None:
+            f.axpy(-self.load_factor, self.body_load)
 
     def _converged(self, snes, it, norms):
         fnorm = snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)
@@ -438,6 +435,15 @@ class MechanicsSolver(NonlinearSolver):
         return PETSc.SNES.ConvergedReason.ITERATING
 
     # -- state ----------------------------------------------------------------------------
+    def set_body_load(self, vec):
+        """A fixed right-hand side (a global Vec of this space, e.g. the assembled body load
+        of a manufactured solution), subtracted from the residual times the load factor;
+        None removes it."""
+        if vec is not None and vec.getSizes() != self.residual_vec.getSizes():
+            raise MechanicsError(f"body load: a global Vec of sizes "
+                                 f"{self.residual_vec.getSizes()} expected, got {vec.getSizes()}")
+        self.body_load = vec
+
     def set_activation(self, xi):
         """Nodal xi (local vertex array) driving the active strain / stress."""
         xi = np.asarray(xi, dtype=float).reshape(-1)
