@@ -17,6 +17,7 @@ from plexem.fem.codegen import kernel_reads
 from plexem.fem.space import DirichletBC, Field, FunctionSpace
 from plexem.fem.standard import laplace_jacobian
 from plexem.mesh.build import create_box
+from plexem.physics.kernel_blocks import zero_jacobian_blocks
 
 pytestmark = pytest.mark.parallel
 
@@ -63,15 +64,7 @@ def _robin_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
 def _ep_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
     """The structure of the monodomain Jacobian on (v, n, xi): shift * mass and an
     anisotropic, v-dependent diffusion on v only (n and xi get ``diagonal=`` entries)."""
-    nc = g0.shape[0]
-    for c in range(nc):
-        for e in range(nc):
-            g0[c, e] = 0.0
-            for d in range(3):
-                g1[c, e, d] = 0.0
-                g2[c, e, d] = 0.0
-                for f in range(3):
-                    g3[c, e, d, f] = 0.0
+    zero_jacobian_blocks(g0, g1, g2, g3)
     g0[0, 0] = k[0]
     for d in range(3):
         g2[0, 0, d] = 0.1 * gu[0, d] * (1.0 + x[d])

@@ -158,7 +158,8 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
                         for m in range(3):
                             s += (G[i, m] - (u[3] * J if i == m else 0.0)) * beta_q[a_, m]
                         re[off[i] + a_ * stride[i]] += w * s
-                        sj[a_, i] += w * J * beta_q[a_, i]
+                        if K_AUGMENTED >= 0:  # a compile-time constant: no cost without
+                            sj[a_, i] += w * J * beta_q[a_, i]
             vol += w
             jint += w * J
             rp -= w * (J - 1.0)
@@ -181,9 +182,11 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
             for a_ in range(8):
                 for i in range(3):
                     j = off[i] + a_ * stride[i]
-                    rloc[dofs[j]] += re[j] + shift * sj[a_, i]
+                    rloc[dofs[j]] += re[j]
                     re[j] = 0.0
-                    sj[a_, i] = 0.0
+                    if K_AUGMENTED >= 0:
+                        rloc[dofs[j]] += shift * sj[a_, i]
+                        sj[a_, i] = 0.0
         rloc[dofs[off[3]]] += rp
     return jmin
 

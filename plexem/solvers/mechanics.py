@@ -192,10 +192,10 @@ class MechanicsSolver(NonlinearSolver):
         self.symmetric_jacobian = self.formulation == "two_field" and \
             not any(bc.kind in ("pressure", "robin") for bc in self.bcs)
         if pc.getType() == "cholesky" and not self.symmetric_jacobian:
+            why = ", follower pressure or Robin springs" if self.formulation == "two_field" else ""
             raise MechanicsError(
                 f"-{prefix}pc_type cholesky needs a symmetric Jacobian, and this one is not "
-                f"(formulation {self.formulation}"
-                f"{', follower pressure or Robin springs' if self.formulation == 'two_field' else ''}): "
+                f"(formulation {self.formulation}{why}): "
                 f"use -{prefix}pc_type lu (run/mech_direct.opts)")
         if pc.getType() in ("lu", "cholesky") and \
                 not PETSc.Options().hasName(prefix + "pc_factor_mat_solver_type"):
