@@ -248,3 +248,31 @@ class CSRArrays:
         self._restore_ij()
         _check(err, "MatSeqAIJRestoreArray")
         return False
+
+
+def _int_ctype():
+    return ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
+
+
+def snes_get_lag_preconditioner(snes):
+    """SNESGetLagPreconditioner (petsc4py 3.18 wraps neither it nor the setter)."""
+    if hasattr(snes, "getLagPreconditioner"):
+        return int(snes.getLagPreconditioner())
+    lag = _int_ctype()(0)
+    err = ctypes.CDLL(_libpetsc_path()).SNESGetLagPreconditioner(ctypes.c_void_p(snes.handle),
+                                                                  ctypes.byref(lag))
+    if err:
+        raise RuntimeError(f"SNESGetLagPreconditioner failed with PETSc error {err}")
+    return int(lag.value)
+
+
+def snes_set_lag_preconditioner(snes, lag):
+    """SNESSetLagPreconditioner: -2 rebuilds at the next Jacobian (then never), -1 never,
+    k rebuilds every k-th Jacobian."""
+    if hasattr(snes, "setLagPreconditioner"):
+        snes.setLagPreconditioner(lag)
+        return
+    err = ctypes.CDLL(_libpetsc_path()).SNESSetLagPreconditioner(ctypes.c_void_p(snes.handle),
+                                                                  _int_ctype()(lag))
+    if err:
+        raise RuntimeError(f"SNESSetLagPreconditioner({lag}) failed with PETSc error {err}")

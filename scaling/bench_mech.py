@@ -85,6 +85,7 @@ def case(n, xi):
         "assembly_seconds_per_newton": (timers["residual"] + timers["jacobian"]) / max(newton, 1),
         "residual_seconds_total": timers["residual"], "jacobian_seconds_total": timers["jacobian"],
         "max_abs_J_minus_1": jdev, "peak_rss_mb": peak, "formulation": ms.formulation,
+        "forced_preconditioner_rebuilds": ms.preconditioner_rebuilds,
     }
 
 
@@ -115,6 +116,7 @@ def beam_case(faces):
             "load_steps": len(ms.newton_iterations), "solve_s": solve,
             "seconds_per_newton": solve / max(newton, 1),
             "ksp_per_newton": int(sum(ms.ksp_iterations)) / max(newton, 1),
+            "forced_preconditioner_rebuilds": ms.preconditioner_rebuilds,
             "tip_position": tip.tolist(), "reference_seconds_per_newton": 4.0,
             "reference": "fenics-pulse, Taylor-Hood P2-P1 tetrahedra, MUMPS, 64,000 dofs"}
 

@@ -367,6 +367,43 @@ def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
 
 
 @pytest.mark.parallel
+def test_reused_factorisation_rebuilt_when_stale_keeps_newton_and_solution():
+    """run/mech_lagged_lu.opts (MUMPS LU reused over Newton iterations, GMRES) with a lag so
+    long and a Krylov limit so short that the stale factorisation fails: each failure makes
+    Newton go on with a fresh one (no step is cut), the Newton iterations per load step and
+    the solution are those of a fresh LU at every iteration (to 1e-9)."""
+    from helpers import options_from_file
+
+    def solve(opts):
+        mesh = _box(4)
+        with petsc_options(**opts):
+            ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs())
+            ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
+            ms.solve()
+        return ms
+
+    tight = {"mech_snes_linf_atol": "1e-10", "mech_load_steps": "2"}
+    lagged = dict(options_from_file("run/mech_lagged_lu.opts"))
+    lagged.pop("options_file")
+    lagged.update(tight, mech_snes_lag_preconditioner="100", mech_ksp_max_it="2")
+    fresh = solve(tight)
+    reused = solve(lagged)
+    assert fresh.preconditioner_rebuilds == 0
+    assert reused.preconditioner_rebuilds >= 2
+    assert reused.failed_newton_iterations == [] and len(reused.newton_iterations) == 2
+    assert reused.newton_iterations == fresh.newton_iterations
+    u_fresh, u_reused = _by_coordinates(fresh)[0], _by_coordinates(reused)[0]
+    assert np.abs(u_reused - u_fresh).max() < 1e-9
+    # With a lag of 2 and the file's Krylov limit: the factorisation is reused (more Krylov
+    # iterations than Newton iterations), the Newton iterations and the solution unchanged.
+    lagged.update(mech_snes_lag_preconditioner="2", mech_ksp_max_it="30")
+    reused = solve(lagged)
+    assert sum(reused.ksp_iterations) > sum(reused.newton_iterations)
+    assert reused.newton_iterations == fresh.newton_iterations
+    assert np.abs(_by_coordinates(reused)[0] - u_fresh).max() < 1e-9
+
+
+@pytest.mark.parallel
 def test_augmented_lagrangian_keeps_the_solution_and_the_taylor_slope():
     """-mech_augmented_lagrangian gamma shifts p by -gamma times each cell's mean volume
     change, which is zero at every solution: the Newton solution (u, p) is the one without

@@ -12,6 +12,11 @@ Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
   -mech_load_steps 1            load steps (continuation: every load, the active strain and
                                 the Dirichlet values ramp linearly to their full value)
   -mech_max_step_cuts 6         times a failed load step is halved before giving up
+  -mech_snes_lag_preconditioner k  (PETSc's) reuse the preconditioner, e.g. an LU
+                                factorisation, over k Newton iterations
+                                (run/mech_lagged_lu.opts); a linear solve that fails with a
+                                reused one makes Newton go on from its last iterate with a
+                                fresh one, before the step is halved
   -mech_material holzapfel_ogden  or neo_hookean, guccione; parameters -ho_a, -ho_bf, ...,
                                 -neohookean_mu, -guccione_C, -guccione_bf, ...
   -mech_active_model strain     the paper's active strain from xi; stress: an active stress
@@ -58,7 +63,8 @@ from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
 from plexem.fem.space import DirichletBC, Field, FunctionSpace, NormalBC
-from plexem.petsc import _libpetsc_path, init
+from plexem.petsc import (_libpetsc_path, init, snes_get_lag_preconditioner,
+                          snes_set_lag_preconditioner)
 from plexem.physics import hyperelasticity as he
 from plexem.physics import materials as material_registry
 from plexem.physics import mechanics_boundary as mb
@@ -205,6 +211,16 @@ class MechanicsSolver(NonlinearSolver):
         if self.linf_atol > 0 or self.linf_rtol > 0:
             self.snes.setConvergenceTest(self._converged)
         self._setup_fieldsplit()
+        # Reuse of the preconditioner over Newton iterations (-mech_snes_lag_preconditioner):
+        # a linear solve that fails with a stale one is retried with a fresh one (solve).
+        self.lag_preconditioner = snes_get_lag_preconditioner(self.snes)
+        if self.lag_preconditioner == -2:  # built once, then never (PETSc makes it -1)
+            self.lag_preconditioner = -1
+        self._retrying_fresh = False
+        self._keep_fnorm0 = False
+        self.preconditioner_rebuilds = 0
+        if self.lag_preconditioner != 1:
+            self.snes.setUpdate(self._newton_update)
         self.solution = self.space.create_global_vec()
         self.solution.zeroEntries()
         self._last_good_factor = 0.0
@@ -424,7 +440,7 @@ class MechanicsSolver(NonlinearSolver):
         fnorm = snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)
         if not np.isfinite(fnorm):
             return PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
-        if it == 0:
+        if it == 0 and not self._keep_fnorm0:
             self._fnorm0 = fnorm
         if fnorm < self.linf_atol:
             return PETSc.SNES.ConvergedReason.CONVERGED_FNORM_ABS
@@ -455,8 +471,9 @@ class MechanicsSolver(NonlinearSolver):
     def solve(self, t=None, where=""):
         """Solve for the full loads, in ``-mech_load_steps`` steps from the last solution,
         halving a step that fails (Newton divergence or an inverted element) up to
-        ``-mech_max_step_cuts`` times; raises SolverDivergedError naming step, factor and
-        residual history.  Returns the total Newton iterations, those of failed attempts
+        ``-mech_max_step_cuts`` times (a linear solve that failed with a lagged, stale
+        preconditioner first resumes Newton with a fresh one: ``preconditioner_rebuilds``);
+        raises SolverDivergedError naming step, factor and residual history.  Returns the total Newton iterations, those of failed attempts
         included (``newton_iterations``: per converged step; ``failed_newton_iterations``:
         per failed attempt)."""
         steps = self.load_steps
@@ -477,33 +494,57 @@ class MechanicsSolver(NonlinearSolver):
         self.ksp_iterations = []
         queue = list(targets)
         cuts = 0
+        resume = False  # go on from the current iterate (no predictor)
+        carried = 0  # Newton iterations of this step before a resume
         while queue:
             lam = queue[0]
             self.load_factor = lam
             self._update_loads(t)
             self._inverted = False
-            if cuts == 0 and len(converged) == 2:
+            if cuts == 0 and len(converged) == 2 and not resume:
                 (l0, u0), (l1, u1) = converged
                 u1.copy(self.solution)
                 self.solution.axpy((lam - l1) / (l1 - l0), u1 - u0)
+            # A resumed attempt keeps the step's first residual for -mech_snes_linf_rtol.
+            self._keep_fnorm0 = resume
             try:
-                its = super().solve(self.solution, where)
-                self.newton_iterations.append(its)
+                try:
+                    its = super().solve(self.solution, where)
+                finally:
+                    self._restore_lag_preconditioner()
+                    resume = False
+                self.newton_iterations.append(its + carried)
                 self.ksp_iterations.append(self.snes.getLinearSolveIterations())
                 total += its
+                carried = 0
                 queue.pop(0)
                 good = self.solution.copy()
                 converged = [converged[-1], (lam, good)]
                 lam_prev = lam
                 cuts = 0
+                self._retrying_fresh = False
             except SolverDivergedError as err:
                 # The iterations of a failed attempt are spent too: they count.
                 failed = self.snes.getIterationNumber()
-                self.failed_newton_iterations.append(failed)
                 self.ksp_iterations.append(self.snes.getLinearSolveIterations())
                 total += failed
-                cuts += 1
+                if self._stale_preconditioner_failed(carried):
+                    # A lagged preconditioner (-mech_snes_lag_preconditioner: a factorisation
+                    # reused over Newton iterations) went stale: Newton goes on from its
+                    # last iterate (accepted, so admissible) with a fresh one before the
+                    # step is halved.  (-2: rebuild at the next Jacobian; the update hook
+                    # restores the lag after that iteration.)
+                    snes_set_lag_preconditioner(self.snes, -2)
+                    self._retrying_fresh = True
+                    self.preconditioner_rebuilds += 1
+                    resume = True
+                    carried += failed  # part of this step's Newton iterations
+                    continue
+                self.failed_newton_iterations.append(failed + carried)
+                carried = 0
+                self._retrying_fresh = False
                 good.copy(self.solution)
+                cuts += 1
                 if cuts > self.max_step_cuts:
                     why = " (an element inverted)" if self._inverted else ""
                     self.load_factor = lam_prev
@@ -515,6 +556,30 @@ class MechanicsSolver(NonlinearSolver):
                 queue.insert(0, 0.5 * (lam_prev + lam))
         self._last_good_factor = 1.0
         return total
+
+    def _newton_update(self, snes, it):
+        """SNESSetUpdate hook: after a forced rebuild (lag -2, which PETSc turns into -1,
+        never again), the configured lag from the next Newton iteration on."""
+        if it > 0:
+            self._restore_lag_preconditioner()
+
+    def _restore_lag_preconditioner(self):
+        if snes_get_lag_preconditioner(self.snes) != self.lag_preconditioner:
+            snes_set_lag_preconditioner(self.snes, self.lag_preconditioner)
+
+    def _stale_preconditioner_failed(self, carried):
+        """Whether the last attempt failed in a linear solve with a lagged preconditioner
+        (built at an earlier Newton iterate), so that a fresh one may succeed: not when a
+        fresh one failed at once (the first iteration after a rebuild), nor once the step
+        has spent -mech_snes_max_it Newton iterations."""
+        if self.lag_preconditioner == 1:
+            return False
+        if self.snes.getConvergedReason() != PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
+            return False
+        its = self.snes.getIterationNumber()
+        if self._retrying_fresh and its == 0:
+            return False
+        return carried + its < self.snes.getTolerances()[3]
 
     # -- outputs --------------------------------------------------------------------------
     def local_solution(self):
