@@ -473,9 +473,10 @@ class MechanicsSolver(NonlinearSolver):
         halving a step that fails (Newton divergence or an inverted element) up to
         ``-mech_max_step_cuts`` times (a linear solve that failed with a lagged, stale
         preconditioner first resumes Newton with a fresh one: ``preconditioner_rebuilds``);
-        raises SolverDivergedError naming step, factor and residual history.  Returns the total Newton iterations, those of failed attempts
-        included (``newton_iterations``: per converged step; ``failed_newton_iterations``:
-        per failed attempt)."""
+        raises SolverDivergedError naming step, factor and residual history.  Returns the
+        total Newton iterations, those of failed attempts included (``newton_iterations``:
+        per converged step, a resumed attempt's included; ``failed_newton_iterations``: per
+        failed attempt)."""
         steps = self.load_steps
         start = self._last_good_factor if self._last_good_factor < 1.0 else 0.0
         if start == 0.0 and steps == 1:
