@@ -340,6 +340,17 @@ def _by_coordinates(ms):
     return out
 
 
+def _solve_active_cube(opts):
+    """The active cube on 4^3 cells (xi = -0.06 (1 + y), symmetry planes) solved under the
+    options ``opts``; returns the solver."""
+    mesh = _box(4)
+    with petsc_options(**opts):
+        ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs())
+        ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
+        ms.solve()
+    return ms
+
+
 @pytest.mark.parallel
 def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     """run/mech.opts (FGMRES, Schur fieldsplit, GAMG with the rigid-body near-null space on
@@ -347,12 +358,8 @@ def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     from helpers import options_from_file
 
     def solve(opts):
-        mesh = _box(4)
-        with petsc_options(**opts):
-            ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs())
-            ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
-            ms.solve()
-            assert ms.snes.getKSP().getPC().getType() == opts.get("mech_pc_type", "lu")
+        ms = _solve_active_cube(opts)
+        assert ms.snes.getKSP().getPC().getType() == opts.get("mech_pc_type", "lu")
         return _by_coordinates(ms)[0], ms.ksp_iterations
 
     fs = dict(options_from_file("run/mech_newton.opts"))
@@ -374,14 +381,7 @@ def test_reused_factorisation_rebuilt_when_stale_keeps_newton_and_solution():
     the solution are those of a fresh LU at every iteration (to 1e-9)."""
     from helpers import options_from_file
 
-    def solve(opts):
-        mesh = _box(4)
-        with petsc_options(**opts):
-            ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs())
-            ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
-            ms.solve()
-        return ms
-
+    solve = _solve_active_cube
     tight = {"mech_snes_linf_atol": "1e-10", "mech_load_steps": "2"}
     lagged = dict(options_from_file("run/mech_lagged_lu.opts"))
     lagged.pop("options_file")
