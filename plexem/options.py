@@ -8,7 +8,7 @@ instead of a silently ignored setting.
 
 import ctypes
 
-from plexem.petsc import _libpetsc_path, init
+from plexem.petsc import init, int_ctype, libpetsc
 
 PETSc = init()
 
@@ -112,8 +112,8 @@ def set_default(name, value):
 
 def unused_options():
     """Names of the options set but never read (like -options_left), as a list."""
-    lib = ctypes.CDLL(_libpetsc_path())
-    n = ctypes.c_int64(0) if PETSc.IntType().itemsize == 8 else ctypes.c_int32(0)
+    lib = libpetsc()
+    n = int_ctype()(0)
     names = ctypes.POINTER(ctypes.c_char_p)()
     values = ctypes.POINTER(ctypes.c_char_p)()
     err = lib.PetscOptionsLeftGet(None, ctypes.byref(n), ctypes.byref(names),

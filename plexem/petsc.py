@@ -13,6 +13,7 @@ straight into the values of a matrix whose nonzero pattern is already fixed.
 """
 
 import ctypes
+import functools
 import sys
 
 import numpy as np
@@ -51,6 +52,18 @@ def _libpetsc_path():
     if path is None:
         raise RuntimeError("cannot locate the libpetsc shared library petsc4py uses")
     return path
+
+
+@functools.cache
+def libpetsc():
+    """The libpetsc petsc4py loaded, through ctypes (opened once), for the few calls
+    petsc4py does not wrap."""
+    return ctypes.CDLL(_libpetsc_path())
+
+
+def int_ctype():
+    """The ctypes type of PetscInt."""
+    return ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
 
 
 def _bind():
@@ -96,8 +109,7 @@ def register_imex_euler():
     """
     if "ars111" in _registered:
         return "ars111"
-    init()
-    lib = ctypes.CDLL(_libpetsc_path())
+    lib = libpetsc()
     dbl = ctypes.POINTER(ctypes.c_double)
     arrays = [np.ascontiguousarray(a, dtype=np.float64) for a in (
         [[0.0, 0.0], [0.0, 1.0]],   # At: implicit tableau
@@ -105,7 +117,7 @@ def register_imex_euler():
         [[0.0, 0.0], [1.0, 0.0]],   # A: explicit tableau
         [1.0, 0.0])]                # b: U_{n+1} = Y2 (stiffly accurate)
     ptr = [a.ctypes.data_as(dbl) for a in arrays]
-    pint = ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
+    pint = int_ctype()
     err = lib.TSARKIMEXRegister(b"ars111", pint(1), pint(2), ptr[0], ptr[1], None, ptr[2],
                                 ptr[3], None, None, None, pint(0), None, None)
     if err:
@@ -130,8 +142,8 @@ _aij_lib = {}
 def _aij():
     """libpetsc with the prototypes of the AIJ accessors (bound once)."""
     if not _aij_lib:
-        lib = ctypes.CDLL(_libpetsc_path())
-        pint = ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
+        lib = libpetsc()
+        pint = int_ctype()
         ptr, pp = ctypes.c_void_p, ctypes.POINTER(ctypes.c_void_p)
         protos = {
             "MatGetNonzeroState": [ptr, ctypes.POINTER(ctypes.c_int64)],
@@ -250,17 +262,12 @@ class CSRArrays:
         return False
 
 
-def _int_ctype():
-    return ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
-
-
 def snes_get_lag_preconditioner(snes):
     """SNESGetLagPreconditioner (petsc4py 3.18 wraps neither it nor the setter)."""
     if hasattr(snes, "getLagPreconditioner"):
         return int(snes.getLagPreconditioner())
-    lag = _int_ctype()(0)
-    err = ctypes.CDLL(_libpetsc_path()).SNESGetLagPreconditioner(ctypes.c_void_p(snes.handle),
-                                                                  ctypes.byref(lag))
+    lag = int_ctype()(0)
+    err = libpetsc().SNESGetLagPreconditioner(ctypes.c_void_p(snes.handle), ctypes.byref(lag))
     if err:
         raise RuntimeError(f"SNESGetLagPreconditioner failed with PETSc error {err}")
     return int(lag.value)
@@ -272,7 +279,6 @@ def snes_set_lag_preconditioner(snes, lag):
     if hasattr(snes, "setLagPreconditioner"):
         snes.setLagPreconditioner(lag)
         return
-    err = ctypes.CDLL(_libpetsc_path()).SNESSetLagPreconditioner(ctypes.c_void_p(snes.handle),
-                                                                  _int_ctype()(lag))
+    err = libpetsc().SNESSetLagPreconditioner(ctypes.c_void_p(snes.handle), int_ctype()(lag))
     if err:
         raise RuntimeError(f"SNESSetLagPreconditioner({lag}) failed with PETSc error {err}")

@@ -19,13 +19,12 @@ outputs use PETSc's integer type.
 """
 
 import ctypes
-import functools
 
 import numba
 import numpy as np
 from numba import types
 
-from plexem.petsc import _libpetsc_path, init
+from plexem.petsc import _libpetsc_path, init, libpetsc
 
 PETSc = init()
 
@@ -92,12 +91,6 @@ _set_field_constraint_indices = _c["PetscSectionSetFieldConstraintIndices"]
 def _check(ierr, what):
     if ierr:
         raise RuntimeError(f"{what} failed with PETSc error {ierr}")
-
-
-@functools.cache
-def _lib():
-    """libpetsc through ctypes, for the few one-off calls petsc4py does not wrap."""
-    return ctypes.CDLL(_libpetsc_path())
 
 
 _CINT = ctypes.c_int64 if INT.itemsize == 8 else ctypes.c_int32
@@ -196,7 +189,7 @@ def cone_storage(dm):
     """(offset, size, cones, orientations) of the DMPlex's cone data: cone of point p is
     cones[offset[p - pStart]:][:size[p - pStart]] (DMPlexGetCones / DMPlexGetConeSection;
     cones and orientations are views of the DM's own arrays, valid while it is unchanged)."""
-    lib = _lib()
+    lib = libpetsc()
     handle = ctypes.c_void_p(dm.handle)
     sec, cones, ornts = ctypes.c_void_p(), ctypes.POINTER(_CINT)(), ctypes.POINTER(_CINT)()
     storage = _CINT()
@@ -508,6 +501,6 @@ def build_coordinates(dm, coords):
     of the vertices, in order."""
     coords = np.ascontiguousarray(coords, dtype=np.float64)
     data = coords.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) if coords.size else None
-    _check(_lib().DMPlexBuildCoordinatesFromCellList(ctypes.c_void_p(dm.handle),
+    _check(libpetsc().DMPlexBuildCoordinatesFromCellList(ctypes.c_void_p(dm.handle),
                                                      _CINT(coords.shape[1]), data),
            "DMPlexBuildCoordinatesFromCellList")

@@ -63,7 +63,7 @@ from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
 from plexem.fem.space import DirichletBC, Field, FunctionSpace, NormalBC
-from plexem.petsc import (_libpetsc_path, init, snes_get_lag_preconditioner,
+from plexem.petsc import (init, libpetsc, snes_get_lag_preconditioner,
                           snes_set_lag_preconditioner)
 from plexem.physics import hyperelasticity as he
 from plexem.physics import materials as material_registry
@@ -430,8 +430,7 @@ class MechanicsSolver(NonlinearSolver):
             # An inverted element: tell SNES the state is outside the domain (the line
             # search backtracks, or the step is cut).
             self._inverted = True
-            lib = ctypes.CDLL(_libpetsc_path())
-            lib.SNESSetFunctionDomainError(ctypes.c_void_p(snes.handle))
+            libpetsc().SNESSetFunctionDomainError(ctypes.c_void_p(snes.handle))
             return
         if self.body_load is not None:
             f.axpy(-self.load_factor, self.body_load)
