@@ -8,7 +8,7 @@ instead of a silently ignored setting.
 
 import ctypes
 
-from plexem.petsc import init, int_ctype, libpetsc
+from plexem.petsc import _check, init, int_ctype, libpetsc
 
 PETSc = init()
 
@@ -118,8 +118,7 @@ def unused_options():
     values = ctypes.POINTER(ctypes.c_char_p)()
     err = lib.PetscOptionsLeftGet(None, ctypes.byref(n), ctypes.byref(names),
                                   ctypes.byref(values))
-    if err:
-        raise RuntimeError(f"PetscOptionsLeftGet failed with error {err}")
+    _check(err, "PetscOptionsLeftGet")
     out = [names[i].decode() for i in range(n.value)]
     lib.PetscOptionsLeftRestore(None, ctypes.byref(n), ctypes.byref(names),
                                 ctypes.byref(values))

@@ -61,6 +61,12 @@ def libpetsc():
     return ctypes.CDLL(_libpetsc_path())
 
 
+def _check(err, what):
+    """Raise if a PETSc C call (through ctypes) returned a nonzero error code."""
+    if err:
+        raise RuntimeError(f"{what} failed with PETSc error {err}")
+
+
 def int_ctype():
     """The ctypes type of PetscInt."""
     return ctypes.c_int64 if np.dtype(init().IntType).itemsize == 8 else ctypes.c_int32
@@ -120,8 +126,7 @@ def register_imex_euler():
     pint = int_ctype()
     err = lib.TSARKIMEXRegister(b"ars111", pint(1), pint(2), ptr[0], ptr[1], None, ptr[2],
                                 ptr[3], None, None, None, pint(0), None, None)
-    if err:
-        raise RuntimeError(f"TSARKIMEXRegister failed with PETSc error {err}")
+    _check(err, "TSARKIMEXRegister")
     _registered.add("ars111")
     return "ars111"
 
@@ -165,11 +170,6 @@ def _aij():
             _aij_lib[name] = fn
         _aij_lib["int"] = pint
     return _aij_lib
-
-
-def _check(err, what):
-    if err:
-        raise RuntimeError(f"{what} failed with PETSc error {err}")
 
 
 def _int_view(address, n):
@@ -268,8 +268,7 @@ def snes_get_lag_preconditioner(snes):
         return int(snes.getLagPreconditioner())
     lag = int_ctype()(0)
     err = libpetsc().SNESGetLagPreconditioner(ctypes.c_void_p(snes.handle), ctypes.byref(lag))
-    if err:
-        raise RuntimeError(f"SNESGetLagPreconditioner failed with PETSc error {err}")
+    _check(err, "SNESGetLagPreconditioner")
     return int(lag.value)
 
 
@@ -280,5 +279,4 @@ def snes_set_lag_preconditioner(snes, lag):
         snes.setLagPreconditioner(lag)
         return
     err = libpetsc().SNESSetLagPreconditioner(ctypes.c_void_p(snes.handle), int_ctype()(lag))
-    if err:
-        raise RuntimeError(f"SNESSetLagPreconditioner({lag}) failed with PETSc error {err}")
+    _check(err, f"SNESSetLagPreconditioner({lag})")

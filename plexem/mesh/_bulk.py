@@ -24,7 +24,7 @@ import numba
 import numpy as np
 from numba import types
 
-from plexem.petsc import _libpetsc_path, init, libpetsc
+from plexem.petsc import _check, _libpetsc_path, init, int_ctype, libpetsc
 
 PETSc = init()
 
@@ -88,12 +88,7 @@ _set_constraint_indices = _c["PetscSectionSetConstraintIndices"]
 _set_field_constraint_indices = _c["PetscSectionSetFieldConstraintIndices"]
 
 
-def _check(ierr, what):
-    if ierr:
-        raise RuntimeError(f"{what} failed with PETSc error {ierr}")
-
-
-_CINT = ctypes.c_int64 if INT.itemsize == 8 else ctypes.c_int32
+_CINT = int_ctype()
 
 
 def points_array(points):

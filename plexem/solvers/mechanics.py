@@ -216,7 +216,6 @@ class MechanicsSolver(NonlinearSolver):
         self.lag_preconditioner = snes_get_lag_preconditioner(self.snes)
         if self.lag_preconditioner == -2:  # built once, then never (PETSc makes it -1)
             self.lag_preconditioner = -1
-        self._retrying_fresh = False
         self._keep_fnorm0 = False
         self.preconditioner_rebuilds = 0
         if self.lag_preconditioner != 1:
@@ -506,13 +505,13 @@ class MechanicsSolver(NonlinearSolver):
                 u1.copy(self.solution)
                 self.solution.axpy((lam - l1) / (l1 - l0), u1 - u0)
             # A resumed attempt keeps the step's first residual for -mech_snes_linf_rtol.
-            self._keep_fnorm0 = resume
+            self._keep_fnorm0 = resumed = resume
+            resume = False
             try:
                 try:
                     its = super().solve(self.solution, where)
                 finally:
                     self._restore_lag_preconditioner()
-                    resume = False
                 self.newton_iterations.append(its + carried)
                 self.ksp_iterations.append(self.snes.getLinearSolveIterations())
                 total += its
@@ -522,27 +521,24 @@ class MechanicsSolver(NonlinearSolver):
                 converged = [converged[-1], (lam, good)]
                 lam_prev = lam
                 cuts = 0
-                self._retrying_fresh = False
             except SolverDivergedError as err:
                 # The iterations of a failed attempt are spent too: they count.
                 failed = self.snes.getIterationNumber()
                 self.ksp_iterations.append(self.snes.getLinearSolveIterations())
                 total += failed
-                if self._stale_preconditioner_failed(carried):
+                if self._stale_preconditioner_failed(carried, resumed):
                     # A lagged preconditioner (-mech_snes_lag_preconditioner: a factorisation
                     # reused over Newton iterations) went stale: Newton goes on from its
                     # last iterate (accepted, so admissible) with a fresh one before the
                     # step is halved.  (-2: rebuild at the next Jacobian; the update hook
                     # restores the lag after that iteration.)
                     snes_set_lag_preconditioner(self.snes, -2)
-                    self._retrying_fresh = True
                     self.preconditioner_rebuilds += 1
                     resume = True
                     carried += failed  # part of this step's Newton iterations
                     continue
                 self.failed_newton_iterations.append(failed + carried)
                 carried = 0
-                self._retrying_fresh = False
                 good.copy(self.solution)
                 cuts += 1
                 if cuts > self.max_step_cuts:
@@ -567,17 +563,18 @@ class MechanicsSolver(NonlinearSolver):
         if snes_get_lag_preconditioner(self.snes) != self.lag_preconditioner:
             snes_set_lag_preconditioner(self.snes, self.lag_preconditioner)
 
-    def _stale_preconditioner_failed(self, carried):
+    def _stale_preconditioner_failed(self, carried, resumed):
         """Whether the last attempt failed in a linear solve with a lagged preconditioner
         (built at an earlier Newton iterate), so that a fresh one may succeed: not when a
-        fresh one failed at once (the first iteration after a rebuild), nor once the step
-        has spent -mech_snes_max_it Newton iterations."""
+        fresh one failed at once (the first iteration of an attempt ``resumed`` after a
+        rebuild), nor once the step has spent -mech_snes_max_it Newton iterations
+        (``carried`` before this attempt)."""
         if self.lag_preconditioner == 1:
             return False
         if self.snes.getConvergedReason() != PETSc.SNES.ConvergedReason.DIVERGED_LINEAR_SOLVE:
             return False
         its = self.snes.getIterationNumber()
-        if self._retrying_fresh and its == 0:
+        if resumed and its == 0:
             return False
         return carried + its < self.snes.getTolerances()[3]
 
