@@ -378,14 +378,17 @@ def test_reused_factorisation_rebuilt_when_stale_keeps_newton_and_solution():
     """run/mech_lagged_lu.opts (MUMPS LU reused over Newton iterations, GMRES) with a lag so
     long and a Krylov limit so short that the stale factorisation fails: each failure makes
     Newton go on with a fresh one (no step is cut), the Newton iterations per load step and
-    the solution are those of a fresh LU at every iteration (to 1e-9)."""
+    the solution are those of a fresh LU at every iteration (to 1e-9; GMRES to 1e-8 here, so
+    that each Newton step is the exact one).  The file as it is (an inexact Newton, GMRES to
+    1e-4) reuses the factorisation and reaches the same solution."""
     from helpers import options_from_file
 
     solve = _solve_active_cube
     tight = {"mech_snes_linf_atol": "1e-10", "mech_load_steps": "2"}
-    lagged = dict(options_from_file("run/mech_lagged_lu.opts"))
-    lagged.pop("options_file")
-    lagged.update(tight, mech_snes_lag_preconditioner="100", mech_ksp_max_it="2")
+    as_file = dict(options_from_file("run/mech_lagged_lu.opts"))
+    as_file.pop("options_file")
+    lagged = dict(as_file, **tight)
+    lagged.update(mech_snes_lag_preconditioner="100", mech_ksp_max_it="2", mech_ksp_rtol="1e-8")
     fresh = solve(tight)
     reused = solve(lagged)
     assert fresh.preconditioner_rebuilds == 0
@@ -394,12 +397,11 @@ def test_reused_factorisation_rebuilt_when_stale_keeps_newton_and_solution():
     assert reused.newton_iterations == fresh.newton_iterations
     u_fresh, u_reused = _by_coordinates(fresh)[0], _by_coordinates(reused)[0]
     assert np.abs(u_reused - u_fresh).max() < 1e-9
-    # With a lag of 2 and the file's Krylov limit: the factorisation is reused (more Krylov
-    # iterations than Newton iterations), the Newton iterations and the solution unchanged.
-    lagged.update(mech_snes_lag_preconditioner="2", mech_ksp_max_it="30")
-    reused = solve(lagged)
+    # With a lag of 2 and the file's Krylov settings: the factorisation is reused (more Krylov
+    # iterations than Newton iterations), no step is cut, the solution is unchanged.
+    reused = solve(dict(as_file, **tight, mech_snes_lag_preconditioner="2"))
     assert sum(reused.ksp_iterations) > sum(reused.newton_iterations)
-    assert reused.newton_iterations == fresh.newton_iterations
+    assert reused.failed_newton_iterations == [] and len(reused.newton_iterations) == 2
     assert np.abs(_by_coordinates(reused)[0] - u_fresh).max() < 1e-9
 
 
