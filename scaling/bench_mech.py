@@ -5,9 +5,11 @@
     mpirun -n 2 python scaling/bench_mech.py -n 16 -output_dir DIR
 
 The cube [0,1]^3 with n^3 hexahedra, u.n = 0 on x = 0, y = 0, z = 0, f0 = x, s0 = y, a
-uniform xi (-0.1) applied from rest, Holzapfel-Ogden, the solver of run/mech_direct.opts
-(MUMPS LU; the default when no -options_file is given) or of any options file (or any
--mech_* options given).  For each size (``-sizes``, default n only): Newton iterations
+uniform xi (-0.1) applied from rest, Holzapfel-Ogden, the solver of
+run/mech_lagged_lu.opts (MUMPS LU reused over Newton iterations, the fastest plexem has at
+16^3 cells: scaling/README.md; the default when no -options_file is given) or of any
+options file (run/mech_direct.opts: a fresh LU at every Newton iteration; run/mech.opts:
+the fieldsplit, for sizes beyond a direct solver) or any -mech_* options given.  For each size (``-sizes``, default n only): Newton iterations
 (load steps included), Krylov iterations per Newton iteration, seconds per Newton
 iteration, the residual and Jacobian assembly seconds per Newton iteration, peak memory;
 the Krylov growth factor between successive sizes is reported as
@@ -30,10 +32,10 @@ import numpy as np
 from plexem.petsc import init
 
 if "-options_file" not in sys.argv:
-    # The default solver: MUMPS LU.
+    # The default solver: MUMPS LU reused over Newton iterations.
     # (first, so options on the command line win)
     sys.argv[1:1] = ["-options_file",
-                     os.path.join(os.path.dirname(__file__), "..", "run", "mech_direct.opts")]
+                     os.path.join(os.path.dirname(__file__), "..", "run", "mech_lagged_lu.opts")]
 PETSc = init(sys.argv)
 
 from plexem import options  # noqa: E402
