@@ -11,4 +11,21 @@ export OMPI_MCA_rmaps_base_oversubscribe=1
 export OMPI_MCA_btl_vader_single_copy_mechanism=none
 # One thread per rank: ranks already fill the cores.
 export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1
+# OpenBLAS chooses its kernels by the CPU model; a virtual machine that reports a generic
+# one ("Intel(R) Xeon(R) Processor", as CI's do) gets its SSE3 fallback, Prescott: dgemm at
+# 9-12 GFlop/s instead of 41 with the AVX-512 kernels, and MUMPS factorisations 2.3-2.9
+# times slower (scaling/README.md, "Session 6").  Unless set, name the kernels the CPU's
+# flags allow (all AVX-512 sets OpenBLAS's SkylakeX kernels use, else AVX2 + FMA).
+if [ -z "${OPENBLAS_CORETYPE:-}" ] && [ -r /proc/cpuinfo ]; then
+  _flags=" $(grep -m1 '^flags' /proc/cpuinfo) "
+  _core=SkylakeX
+  for _f in avx512f avx512cd avx512bw avx512dq avx512vl; do
+    case $_flags in *" $_f "*) ;; *) _core= ;; esac
+  done
+  if [ -z "$_core" ]; then
+    case $_flags in *" avx2 "*" fma "*|*" fma "*" avx2 "*) _core=Haswell ;; esac
+  fi
+  [ -n "$_core" ] && export OPENBLAS_CORETYPE=$_core
+  unset _flags _core _f
+fi
 export PATH="$PLEXEM_ROOT/.venv/bin:$PATH"
