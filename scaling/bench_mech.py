@@ -38,6 +38,7 @@ if "-options_file" not in sys.argv:
                      os.path.join(os.path.dirname(__file__), "..", "run", "mech_lagged_lu.opts")]
 PETSc = init(sys.argv)
 
+from machine import openblas_core  # noqa: E402
 from plexem import options  # noqa: E402
 from plexem.mesh.build import create_box  # noqa: E402
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver  # noqa: E402
@@ -146,7 +147,7 @@ def main():
     summary = dict(results[0])
     summary.update({"ranks": comm.size, "cases": results,
                     "target_seconds_per_newton_16": 0.3, "reference_newton_iterations": 21,
-                    "beam": beam})
+                    "beam": beam, "openblas_core": openblas_core()})
     options.check_unused()
     if comm.rank == 0:
         os.makedirs(out, exist_ok=True)
@@ -164,7 +165,8 @@ def main():
             print(f"beam {'x'.join(map(str, beam['faces']))}: {beam['dofs']} dofs, "
                   f"{beam['newton_iterations']} Newton, {beam['ksp_per_newton']:.1f} ksp/N, "
                   f"{beam['seconds_per_newton']:.3f} s/N (fenics-pulse: 4 s/N at 64,000 dofs)")
-        print(f"written {os.path.join(out, 'bench.json')}")
+        print(f"OpenBLAS kernels: {summary['openblas_core']}; "
+              f"written {os.path.join(out, 'bench.json')}")
 
 
 if __name__ == "__main__":

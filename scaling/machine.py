@@ -30,3 +30,17 @@ class CPUWindow:
         """Others' CPU share since construction."""
         wall, busy, own = self._sample() - self.start
         return float(max(busy - own, 0.0) / (wall * (os.cpu_count() or 1)))
+
+
+def openblas_core():
+    """The kernel set OpenBLAS uses in this process (e.g. "SkylakeX"; run/env.sh names it
+    from the CPU flags, since on virtual machines with a generic CPU model OpenBLAS's own
+    choice is its SSE3 fallback "Prescott"), or None if OpenBLAS is not loaded."""
+    import ctypes
+    try:
+        lib = ctypes.CDLL("libopenblas.so.0", mode=os.RTLD_NOLOAD)
+        name = lib.openblas_get_corename
+    except (OSError, AttributeError):
+        return None
+    name.restype = ctypes.c_char_p
+    return name().decode()
