@@ -33,6 +33,10 @@ import math
 
 import numba
 import numpy as np
+from numba.core import cgutils, types
+from numba.core.imputils import impl_ret_borrowed
+from numba.extending import intrinsic
+from numba.np.arrayobj import make_array, populate_array
 
 # Layout of the constants array of the mechanics kernels.
 # K_AUGMENTED: the augmented-Lagrangian coefficient of the two-field loop (plexem.fem.mixed),
@@ -43,6 +47,41 @@ A_XI, A_FRAME, NAUX = 0, 1, 10
 # (i, j) frame pairs of the six components c_k.
 PAIRS = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [0, 2], [1, 2]], dtype=np.int64)
 WORK_SIZE = 320
+
+
+@intrinsic
+def scratch_view(typingctx, buf, start, shape):
+    """buf[start:start + prod(shape)] as a C-contiguous array of ``shape`` (a tuple of
+    ints), sharing buf's memory: the kernels' views into their ``work`` scratch.  numba's
+    ``reshape`` validates its argument at run time, 35-70 ns a call, and the kernels made 12
+    such views per quadrature point (half the time of the Holzapfel-Ogden tangent,
+    scaling/README.md, "Session 6"); this one is free.  No bounds check: the layouts of
+    KERNEL_TEMPLATE stay within WORK_SIZE."""
+    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"
+            and isinstance(start, types.Integer) and isinstance(shape, types.UniTuple)
+            and isinstance(shape.dtype, types.Integer)):
+        return None
+    ndim = shape.count
+    view_type = types.Array(buf.dtype, ndim, "C")
+
+    def codegen(context, builder, sig, args):
+        src = make_array(sig.args[0])(context, builder, value=args[0])
+        dims = [context.cast(builder, d, sig.args[2].dtype, types.intp)
+                for d in cgutils.unpack_tuple(builder, args[2], ndim)]
+        itemsize = context.get_constant(
+            types.intp, context.get_abi_sizeof(context.get_data_type(buf.dtype)))
+        strides = [None] * ndim
+        stride = itemsize
+        for d in range(ndim - 1, -1, -1):
+            strides[d] = stride
+            stride = builder.mul(stride, dims[d])
+        offset = context.cast(builder, args[1], sig.args[1], types.intp)
+        view = make_array(view_type)(context, builder)
+        populate_array(view, data=builder.gep(src.data, [offset]), shape=dims, strides=strides,
+                       itemsize=itemsize, meminfo=src.meminfo, parent=src.parent)
+        return impl_ret_borrowed(context, builder, view_type, view._getvalue())
+
+    return view_type(buf, start, shape), codegen
 
 
 @numba.njit(cache=True, inline="always")
@@ -219,17 +258,19 @@ from plexem.physics.hyperelasticity import (A_FRAME, A_XI, K_ACTIVE_STRESS, K_MA
                                             K_P_REF, add_spherical, add_spherical_tangent,
                                             kirchhoff_stress,
                                             kirchhoff_tangent, material_frame,
-                                            structural_tensors)
+                                            scratch_view, structural_tensors, WORK_SIZE)
 
 
 @numba.njit(cache=True, inline="always")
 def _stress(F, a, k, G, work):
-    frame = work[0:9].reshape((3, 3))
-    A = work[9:63].reshape((6, 3, 3))
-    B = work[63:117].reshape((6, 3, 3))
+    if work.shape[0] < WORK_SIZE:  # the scratch views below are unchecked
+        raise ValueError("work: an array of WORK_SIZE numbers expected")
+    frame = scratch_view(work, 0, (3, 3))
+    A = scratch_view(work, 9, (6, 3, 3))
+    B = scratch_view(work, 63, (6, 3, 3))
     c = work[180:186]
     dpsi = work[186:192]
-    d2psi = work[192:228].reshape((6, 6))
+    d2psi = scratch_view(work, 192, (6, 6))
     g = work[228:231]
     material_frame(a[A_FRAME:A_FRAME + 6], frame)
     xi = a[A_XI]
@@ -243,7 +284,7 @@ def _stress(F, a, k, G, work):
     if ta != 0.0:
         add_active_stress(F, frame[0], ta, G)
     if k[K_P_REF] != 0.0:
-        add_spherical(F, k[K_P_REF], G, work[231:240].reshape((3, 3)))
+        add_spherical(F, k[K_P_REF], G, scratch_view(work, 231, (3, 3)))
     return ta
 
 
@@ -257,15 +298,15 @@ def stress_residual(F, a, x, k, G, work):
 def stress_jacobian(F, a, x, k, G, dG, work):
     # G(u) and dG/dF at one point.
     ta = _stress(F, a, k, G, work)
-    frame = work[0:9].reshape((3, 3))
-    B = work[63:117].reshape((6, 3, 3))
-    H = work[117:171].reshape((6, 3, 3))
-    FS = work[171:180].reshape((3, 3))
+    frame = scratch_view(work, 0, (3, 3))
+    B = scratch_view(work, 63, (6, 3, 3))
+    H = scratch_view(work, 117, (6, 3, 3))
+    FS = scratch_view(work, 171, (3, 3))
     dpsi = work[186:192]
-    d2psi = work[192:228].reshape((6, 6))
-    kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, work[240:294].reshape((6, 3, 3)), dG)
+    d2psi = scratch_view(work, 192, (6, 6))
+    kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, scratch_view(work, 240, (6, 3, 3)), dG)
     if ta != 0.0:
         add_active_tangent(F, frame[0], ta, dG)
     if k[K_P_REF] != 0.0:
-        add_spherical_tangent(F, k[K_P_REF], dG, work[231:240].reshape((3, 3)))
+        add_spherical_tangent(F, k[K_P_REF], dG, scratch_view(work, 231, (3, 3)))
 '''
