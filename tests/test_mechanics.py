@@ -79,6 +79,35 @@ def test_pointwise_tangent_matches_finite_differences(name, active):
     assert np.abs(GQ - Q @ G @ Q.T).max() < 1e-12 * np.abs(G).max()
 
 
+@numba.njit
+def _views_of(work):
+    a = he.scratch_view(work, 9, (6, 3, 3))
+    b = he.scratch_view(work, 192, (6, 6))
+    a[2, 1, 0] = -1.0  # writes reach work
+    return a, b
+
+
+def test_scratch_views_share_the_work_array_and_short_work_is_refused():
+    """he.scratch_view (the kernels' unchecked views into their work array) gives the same
+    arrays as slicing and reshaping, shares the memory (also with views returned to
+    Python), and the kernels refuse a work array shorter than WORK_SIZE."""
+    work = np.arange(float(he.WORK_SIZE))
+    expect = work.copy()
+    a, b = _views_of(work)
+    expect[9 + 2 * 9 + 1 * 3] = -1.0
+    assert a.shape == (6, 3, 3) and a.strides == (72, 24, 8)
+    assert np.array_equal(a, expect[9:63].reshape(6, 3, 3))
+    assert np.array_equal(b, expect[192:228].reshape(6, 6))
+    assert np.array_equal(work, expect)
+    b[0, 0] = 5.0
+    assert work[192] == 5.0
+    res, _ = _kernels("holzapfel_ogden")
+    k = _constants("holzapfel_ogden")
+    a = np.concatenate([[0.0], FRAME])
+    with pytest.raises(ValueError, match="WORK_SIZE"):
+        res(np.eye(3), a, np.zeros(3), k, np.zeros((3, 3)), np.zeros(he.WORK_SIZE - 30))
+
+
 def test_active_strain_invariants_match_model_formulas():
     """c = frame components of C_E reproduce MODEL.md's I1E, I4fE, I4sE, I8fsE."""
     rng = np.random.default_rng(3)

@@ -33,10 +33,14 @@ import math
 
 import numba
 import numpy as np
-from numba.core import cgutils, types
-from numba.core.imputils import impl_ret_borrowed
-from numba.extending import intrinsic
-from numba.np.arrayobj import make_array, populate_array
+
+try:  # numba's extension internals, for scratch_view (a fallback below if they move)
+    from numba.core import cgutils, types
+    from numba.core.imputils import impl_ret_borrowed
+    from numba.extending import intrinsic
+    from numba.np.arrayobj import make_array, populate_array
+except ImportError:  # pragma: no cover
+    intrinsic = None
 
 # Layout of the constants array of the mechanics kernels.
 # K_AUGMENTED: the augmented-Lagrangian coefficient of the two-field loop (plexem.fem.mixed),
@@ -49,8 +53,7 @@ PAIRS = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [0, 2], [1, 2]], dtype=np.int6
 WORK_SIZE = 320
 
 
-@intrinsic
-def scratch_view(typingctx, buf, start, shape):
+def _scratch_view(typingctx, buf, start, shape):
     """buf[start:start + prod(shape)] as a C-contiguous array of ``shape`` (a tuple of
     ints), sharing buf's memory: the kernels' views into their ``work`` scratch.  numba's
     ``reshape`` validates its argument at run time, 35-70 ns a call, and the kernels made 12
@@ -82,6 +85,17 @@ def scratch_view(typingctx, buf, start, shape):
         return impl_ret_borrowed(context, builder, view_type, view._getvalue())
 
     return view_type(buf, start, shape), codegen
+
+
+if intrinsic is not None:
+    scratch_view = intrinsic(_scratch_view)
+else:  # pragma: no cover
+    @numba.njit(cache=True, inline="always")
+    def scratch_view(buf, start, shape):
+        size = 1
+        for d in shape:
+            size *= d
+        return buf[start:start + size].reshape(shape)
 
 
 @numba.njit(cache=True, inline="always")
