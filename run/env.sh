@@ -17,7 +17,7 @@ export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 # times slower (scaling/README.md, "Session 6").  Unless set, name the kernels the CPU's
 # flags allow (all AVX-512 sets OpenBLAS's SkylakeX kernels use, else AVX2 + FMA).
 if [ -z "${OPENBLAS_CORETYPE:-}" ] && [ -r /proc/cpuinfo ]; then
-  _flags=" $(grep -m1 '^flags' /proc/cpuinfo) "
+  _flags=" $(grep -m1 '^flags' /proc/cpuinfo || true) "
   _core=SkylakeX
   for _f in avx512f avx512cd avx512bw avx512dq avx512vl; do
     case $_flags in *" $_f "*) ;; *) _core= ;; esac
