@@ -9,9 +9,10 @@ uniform xi (-0.1) applied from rest, Holzapfel-Ogden, the solver of
 run/mech_lagged_lu.opts (MUMPS LU reused over Newton iterations, the fastest plexem has at
 16^3 cells: scaling/README.md; the default when no -options_file is given) or of any
 options file (run/mech_direct.opts: a fresh LU at every Newton iteration; run/mech.opts:
-the fieldsplit, for sizes beyond a direct solver) or any -mech_* options given.  For each size (``-sizes``, default n only): Newton iterations
-(load steps included), Krylov iterations per Newton iteration, seconds per Newton
-iteration, the residual and Jacobian assembly seconds per Newton iteration, peak memory;
+the fieldsplit, for sizes beyond a direct solver) or any -mech_* options given.  For each
+size (``-sizes``, default n only): Newton iterations (load steps included), Krylov
+iterations per Newton iteration, seconds per Newton iteration, the residual and Jacobian
+assembly seconds per Newton iteration, peak memory;
 the Krylov growth factor between successive sizes is reported as
 ``ksp_growth_per_halving`` (ratio of ksp_per_newton, scaled to a halving of h).
 The second anchor, the community cantilever of run/beam.opts (10 x 1 x 1 mm, Guccione,
@@ -39,6 +40,7 @@ if "-options_file" not in sys.argv:
 PETSc = init(sys.argv)
 
 from machine import openblas_core  # noqa: E402
+
 from plexem import options  # noqa: E402
 from plexem.mesh.build import create_box  # noqa: E402
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver  # noqa: E402

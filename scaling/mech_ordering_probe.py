@@ -23,8 +23,9 @@ from plexem.petsc import init
 
 PETSc = init(sys.argv)
 
-from plexem import options  # noqa: E402
 from mech_linear_probe import probe_state  # noqa: E402
+
+from plexem import options  # noqa: E402
 
 
 def vertex_adjacency(cell_vertices, nv):

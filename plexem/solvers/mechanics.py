@@ -63,8 +63,7 @@ from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
 from plexem.fem.space import DirichletBC, Field, FunctionSpace, NormalBC
-from plexem.petsc import (init, libpetsc, snes_get_lag_preconditioner,
-                          snes_set_lag_preconditioner)
+from plexem.petsc import init, libpetsc, snes_get_lag_preconditioner, snes_set_lag_preconditioner
 from plexem.physics import hyperelasticity as he
 from plexem.physics import materials as material_registry
 from plexem.physics import mechanics_boundary as mb
