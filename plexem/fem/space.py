@@ -18,6 +18,7 @@ import numpy as np
 from mpi4py import MPI
 
 from plexem.fem import frames as fr
+from plexem.fem.ordering import point_permutation
 from plexem.fem.reference import Quadrature
 from plexem.mesh import _bulk
 from plexem.mesh.core import set_local_section, stratum
@@ -26,6 +27,7 @@ from plexem.petsc import dm_mat_type, init
 PETSc = init()
 
 FAMILIES = ("Q1", "P0")
+ORDERINGS = ("natural", "nested_dissection")
 # Key of (Cartesian matrix, P) in the PETSc dictionary of a matrix of a space with frames.
 FRAMES_KEY = "plexem.frames"
 
@@ -73,8 +75,13 @@ class NormalBC:
 class FunctionSpace:
     """Fields on one mesh, their PetscSection, DM, and cell-to-dof map."""
 
-    def __init__(self, mesh, fields, bcs=(), quadrature_order=2, name=None):
+    def __init__(self, mesh, fields, bcs=(), quadrature_order=2, name=None, ordering="natural"):
         self.mesh = mesh
+        if ordering not in ORDERINGS:
+            raise ValueError(f"dof ordering: unknown '{ordering}' (known: {', '.join(ORDERINGS)})")
+        # "natural": the chart's point order; "nested_dissection": plexem.fem.ordering's, for
+        # direct solvers that keep the matrix's order (each rank orders its own points).
+        self.ordering = ordering
         self.fields = [f if isinstance(f, Field) else Field(*f) for f in fields]
         names = [f.name for f in self.fields]
         if len(set(names)) != len(names):
@@ -213,6 +220,7 @@ class FunctionSpace:
         masks, cart = self._constrained()
         self.section = self._make_section(masks)
         set_local_section(self.dm, self.section)
+        self._number(self.dm, masks)
         self.global_section = self.dm.getGlobalSection()
         self.has_frames = cart is not None
         self._dm_cart = None
@@ -220,8 +228,22 @@ class FunctionSpace:
             # The same dofs without the frame constraints: the layout of P's rows.
             self._dm_cart = self.mesh.dm.clone()
             set_local_section(self._dm_cart, self._make_section(cart))
+            self._number(self._dm_cart, cart)
 
-    def _make_section(self, masks):
+    def _number(self, dm, masks):
+        """The global numbering of ``dm``'s dofs in the space's ordering.  Local vectors keep
+        the chart's order (DMGetLocalToGlobalMapping assumes it), so only the global
+        section is made from a permuted copy of the local one: each rank numbers its owned
+        dofs in that point order."""
+        if self.ordering == "natural":
+            return
+        perm = point_permutation(self.mesh).astype(PETSc.IntType)
+        local = self._make_section(masks, PETSc.IS().createGeneral(perm, comm=PETSc.COMM_SELF))
+        dm.setGlobalSection(local.createGlobalSection(dm.getPointSF()))
+
+    def _make_section(self, masks, perm=None):
+        """The local section of the fields with the constraints of ``masks``; laid out in
+        the point order ``perm`` (an IS over the chart) if given, else the chart's."""
         mesh = self.mesh
         dm = self.dm
         sec = PETSc.Section().create(comm=dm.comm)
@@ -235,6 +257,8 @@ class FunctionSpace:
                           else (mesh.cstart, mesh.cend))
             _bulk.set_dofs(sec, start, end, f.ncomp, add=True)
             _bulk.set_dofs(sec, start, end, f.ncomp, field=i)
+        if perm is not None:
+            sec.setPermutation(perm)
         verts = np.arange(mesh.vstart, mesh.vend)
         # Per constrained vertex: as many constrained dofs as components, in total and per
         # field (Section.addConstraintDof / setFieldConstraintDof).

@@ -62,7 +62,7 @@ from plexem import options
 from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
-from plexem.fem.space import DirichletBC, Field, FunctionSpace, NormalBC
+from plexem.fem.space import ORDERINGS, DirichletBC, Field, FunctionSpace, NormalBC
 from plexem.petsc import init, libpetsc, snes_get_lag_preconditioner, snes_set_lag_preconditioner
 from plexem.physics import hyperelasticity as he
 from plexem.physics import materials as material_registry
@@ -168,9 +168,16 @@ class MechanicsSolver(NonlinearSolver):
         self._check_fibres(fibres)
         self._xi_full = np.zeros(mesh.num_vertices)
         dirichlet = self._dirichlet_conditions()
+        # The dof numbering: a nested-dissection one (plexem.fem.ordering) is the elimination
+        # order of a serial MUMPS factorisation (run/mech_direct.opts).  On several ranks
+        # MUMPS orders the distributed matrix itself, so the numbering stays natural.
+        ordering = options.get_string(prefix + "dof_ordering", "natural", choices=ORDERINGS)
+        if mesh.comm.size > 1:
+            ordering = "natural"
         self.space = FunctionSpace(mesh, [Field("displacement", "Q1", 3),
                                           Field("pressure", "P0", 1)], bcs=dirichlet,
-                                   quadrature_order=quadrature_order, name="mechanics")
+                                   quadrature_order=quadrature_order, name="mechanics",
+                                   ordering=ordering)
         nq = self.space.quadrature.points.shape[0]
         self._xi_aux = np.zeros((mesh.num_vertices, 1))
         if self._fibres_nodal:
@@ -206,6 +213,14 @@ class MechanicsSolver(NonlinearSolver):
                 not PETSc.Options().hasName(prefix + "pc_factor_mat_solver_type"):
             # PETSc's own LU has no pivoting for the zero pressure block: MUMPS by default.
             pc.setFactorSolverType("mumps")
+        if pc.getType() in ("lu", "cholesky") and \
+                not PETSc.Options().hasName(prefix + "pc_factor_mat_ordering_type"):
+            # Dofs numbered in elimination order: PETSc hands that order ("natural") to MUMPS
+            # (ICNTL(7) = 1).  Otherwise MUMPS orders ("external"); without this, a solver
+            # type set here rather than by options keeps PCFactor's default for PETSc's own
+            # LU, SPARSPAK nested dissection, which PETSc would hand to MUMPS too (8^3 active
+            # cube: 2.4 M factor entries, 3.2 times MUMPS' own).
+            pc.setFactorOrdering("natural" if self.space.ordering != "natural" else "external")
         self._inverted = False
         if self.linf_atol > 0 or self.linf_rtol > 0:
             self.snes.setConvergenceTest(self._converged)

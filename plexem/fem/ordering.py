@@ -1,0 +1,90 @@
+"""A nested-dissection order of a hexahedral mesh's points, for the dof numbering that a
+direct solver factorises.
+
+A sparse LU's fill and flops are decided by the elimination order.  MUMPS, as Debian
+builds it, has no METIS or SCOTCH ordering: its best, PORD, gives the Q1/P0 u-p Jacobian
+of a 16^3 cube 14.7 M factor entries and 1.0e10 flops.  Numbering the dofs in a nested-
+dissection order of the mesh and letting MUMPS keep it (``-mech_pc_factor_mat_ordering_type
+natural``: PETSc then hands the order to MUMPS as ICNTL(7) = 1, PERM_IN) needs fewer
+(scaling/README.md, "Session 7").
+
+The dissection is geometric (recursive coordinate bisection, George 1973): a subdomain's
+vertices are split at the median coordinate of its longest extent, and the separator is
+the set of vertices on the upper side that share a cell with a vertex on the lower side.
+Each side is ordered first (recursively), the separator last.  A cell (its P0 dofs) goes
+with the lower side if it has a vertex there, else with the upper side: then it touches
+only its side and the separator, so no cell enters a separator.  The order is valid for
+any mesh (it is a permutation); it is good where coordinate planes cut the mesh into
+pieces with small interfaces, as they do for slabs, beams, rings and the ventricle.
+"""
+
+import numpy as np
+
+
+def nested_dissection(coords, cell_vertices, leaf=8):
+    """The vertices and cells of a mesh in nested-dissection order.
+
+    ``coords``: vertex coordinates (nv x 3); ``cell_vertices``: the vertices of each cell
+    (nc x k, local vertex indices).  Returns ``(kind, index)`` as two arrays of length
+    nv + nc: kind 0 for a vertex, 1 for a cell, in elimination order.  Subdomains of at
+    most ``leaf`` vertices are not dissected further (their vertices first, then their
+    cells).
+    """
+    coords = np.asarray(coords, dtype=float)
+    cell_vertices = np.asarray(cell_vertices)
+    nv, nc = coords.shape[0], cell_vertices.shape[0]
+    side = np.full(nv, -1, dtype=np.int8)  # 0 lower, 1 upper, -1 outside the subdomain
+    kinds, indices = [], []
+    # An explicit stack (no recursion limit): ("split", verts, cells) or ("emit", verts).
+    stack = [("split", np.arange(nv), np.arange(nc))]
+    while stack:
+        task = stack.pop()
+        if task[0] == "emit":
+            kinds.append(np.zeros(len(task[1]), dtype=np.int8))
+            indices.append(task[1])
+            continue
+        _, verts, cells = task
+        if len(verts) <= leaf:
+            kinds += [np.zeros(len(verts), dtype=np.int8), np.ones(len(cells), dtype=np.int8)]
+            indices += [verts, cells]
+            continue
+        x = coords[verts]
+        axis = int(np.argmax(x.max(axis=0) - x.min(axis=0)))
+        values = x[:, axis]
+        median = np.partition(values, len(values) // 2)[len(values) // 2]
+        upper = values >= median
+        if upper.all() or not upper.any():  # all on one coordinate: nothing to split
+            kinds += [np.zeros(len(verts), dtype=np.int8), np.ones(len(cells), dtype=np.int8)]
+            indices += [verts, cells]
+            continue
+        side[verts] = upper
+        cs = side[cell_vertices[cells]]  # len(cells) x k
+        lower_cell = (cs == 0).any(axis=1)
+        # Separator: upper vertices of cells that have a lower vertex.
+        mark = np.zeros(nv, dtype=bool)
+        cut = cell_vertices[cells[lower_cell]]
+        mark[cut[side[cut] == 1]] = True
+        side[verts] = -1
+        sep = verts[mark[verts]]
+        lower_v = verts[~upper]
+        upper_v = verts[upper & ~mark[verts]]
+        # Order: lower side, upper side, separator (the stack pops the last pushed first).
+        stack.append(("emit", sep))
+        stack.append(("split", upper_v, cells[~lower_cell]))
+        stack.append(("split", lower_v, cells[lower_cell]))
+    kind = np.concatenate(kinds) if kinds else np.zeros(0, dtype=np.int8)
+    index = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int64)
+    return kind, index
+
+
+def point_permutation(mesh, leaf=8):
+    """The nested-dissection order of ``mesh``'s DMPlex chart (PetscSectionSetPermutation's
+    argument: position i holds the chart-relative point laid out i-th): vertices and
+    cells as ``nested_dissection`` orders them, then every other point (edges, faces:
+    they carry no dofs here)."""
+    pstart, pend = mesh.dm.getChart()
+    kind, index = nested_dissection(mesh.coordinates, mesh.cell_vertices, leaf)
+    points = np.where(kind == 0, index + mesh.vstart, index + mesh.cstart) - pstart
+    rest = np.ones(pend - pstart, dtype=bool)
+    rest[points] = False
+    return np.concatenate([points, np.flatnonzero(rest)]).astype(np.int64)
