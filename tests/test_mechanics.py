@@ -119,10 +119,15 @@ def test_active_strain_invariants_match_model_formulas():
     gf, gn = g0 * xi, K0 * g0 * xi
     gs = 1 / ((1 + gf) * (1 + gn)) - 1
     g = np.array([1 + gf, 1 + gs, 1 + gn])
-    A = np.zeros((6, 3, 3))
-    he.structural_tensors(frame, g, A)
+    E, W = np.zeros((3, 3)), np.zeros((3, 3))
+    he.scaled_frame(frame, g, E)
+    he.push_forward(F, E, W)
     c = np.zeros(6)
-    he.elastic_components(F, A, c)
+    he.elastic_components(W, c)
+    # c_k = A_k : C with A_k = sym(e_i (x) e_j) / (g_i g_j), as the module doc defines them.
+    for kk, (i, j) in enumerate(he.PAIRS):
+        A = 0.5 * (np.outer(frame[i], frame[j]) + np.outer(frame[j], frame[i])) / (g[i] * g[j])
+        assert c[kk] == pytest.approx(np.sum(A * C), rel=1e-13)
     a_ = [gi * (gi + 2) / (gi + 1) ** 2 for gi in (gf, gs, gn)]
     I1, I4f, I4s, I8 = np.trace(C), f @ C @ f, s @ C @ s, f @ C @ s
     assert c[0] + c[1] + c[2] == pytest.approx(

@@ -15,6 +15,12 @@ psi_kl = d2Psi/dc_k dc_l (the law's job), and B_k = F A_k, H_k = B_k F^T:
     S = 2 sum_k psi_k A_k,   G = F S F^T = 2 sum_k psi_k H_k,
     dG_im/dF_kL = delta_ik (F S)_mL + (F S)_iL delta_mk + 4 sum_pq psi_pq (H_p)_im (B_q)_kL.
 
+All of it is computed from the scaled frame vectors E_i = e_i / g_i and their push-forwards
+w_i = F E_i (3 x 3 each): c_(ij) = w_i . w_j, H_(ij) = sym(w_i (x) w_j), B_(ij) =
+sym(w_i (x) E_j) (sym: the mean of both orders), so no 3 x 3 tensor A_k is ever formed.
+That takes a fifth of the multiply-adds of forming A_k, B_k and H_k (about 120 for the
+stress and 900 for the tangent, against 760 and 1620; scaling/README.md, "Session 7").
+
 The reference state is made stress-free at p = 0: most laws (Holzapfel-Ogden's isotropic
 term, neo-Hookean) have a spherical stress G(I) = p_ref I at rest, which the incompressible
 pressure would otherwise have to carry.  The kernels use G - p_ref J I (adding
@@ -133,74 +139,99 @@ def active_strain_factors(xi, k, g):
 
 
 @numba.njit(cache=True, inline="always")
-def structural_tensors(frame, g, A):
-    """A[k] = sym(e_i (x) e_j) / (g_i g_j) for the pairs (i, j) of PAIRS."""
+def scaled_frame(frame, g, E):
+    """E[i] = e_i / g_i, the frame vectors scaled by the active stretches: the rows of
+    F_A^-1 in the frame (F_A^-1 = sum_i e_i (x) e_i / g_i)."""
+    for i in range(3):
+        s = 1.0 / g[i]
+        for t in range(3):
+            E[i, t] = frame[i, t] * s
+
+
+@numba.njit(cache=True, inline="always")
+def push_forward(F, E, W):
+    """W[i] = F E[i]: the scaled frame vectors carried by F (w_i = F_E e_i in the frame)."""
+    for i in range(3):
+        for r in range(3):
+            W[i, r] = F[r, 0] * E[i, 0] + F[r, 1] * E[i, 1] + F[r, 2] * E[i, 2]
+
+
+@numba.njit(cache=True, inline="always")
+def elastic_components(W, c):
+    """c_k = A_k : C = w_i . w_j for the pairs (i, j) of PAIRS: the frame components of
+    C_E = F_A^-T C F_A^-1."""
     for kk in range(6):
         i = PAIRS[kk, 0]
         j = PAIRS[kk, 1]
-        s = 0.5 / (g[i] * g[j])
-        for r in range(3):
-            for t in range(3):
-                A[kk, r, t] = s * (frame[i, r] * frame[j, t] + frame[j, r] * frame[i, t])
+        c[kk] = W[i, 0] * W[j, 0] + W[i, 1] * W[j, 1] + W[i, 2] * W[j, 2]
 
 
 @numba.njit(cache=True, inline="always")
-def elastic_components(F, A, c):
-    """c_k = A_k : C with C = F^T F."""
-    for kk in range(6):
-        s = 0.0
-        for r in range(3):
-            for t in range(3):
-                crt = F[0, r] * F[0, t] + F[1, r] * F[1, t] + F[2, r] * F[2, t]
-                s += A[kk, r, t] * crt
-        c[kk] = s
+def frame_matrix_of(v, M):
+    """The symmetric 3 x 3 frame matrix of six pair coefficients v (PAIRS order): M_ii =
+    v_(ii), M_ij = M_ji = v_(ij) / 2, so that sum_k v_k A_k = sum_ij M_ij e_i (x) e_j / (g_i
+    g_j) (A_k has sym(e_i (x) e_j), whose two terms share v_(ij))."""
+    M[0, 0] = v[0]
+    M[1, 1] = v[1]
+    M[2, 2] = v[2]
+    M[0, 1] = M[1, 0] = 0.5 * v[3]
+    M[0, 2] = M[2, 0] = 0.5 * v[4]
+    M[1, 2] = M[2, 1] = 0.5 * v[5]
 
 
 @numba.njit(cache=True, inline="always")
-def kirchhoff_stress(F, A, dpsi, B, G):
-    """B_k = F A_k and G = 2 sum_k psi_k B_k F^T."""
-    for kk in range(6):
-        for i in range(3):
-            for t in range(3):
-                B[kk, i, t] = F[i, 0] * A[kk, 0, t] + F[i, 1] * A[kk, 1, t] + F[i, 2] * A[kk, 2, t]
+def kirchhoff_stress(W, E, dpsi, P, T, G, FS):
+    """G = F S F^T = 2 W^T P W and FS = F S = 2 W^T P E, with S = 2 sum_k psi_k A_k and P
+    the frame matrix of psi (T = P W: scratch).  FS is what the tangent needs."""
+    frame_matrix_of(dpsi, P)
     for i in range(3):
-        for m in range(3):
-            s = 0.0
-            for kk in range(6):
-                s += dpsi[kk] * (B[kk, i, 0] * F[m, 0] + B[kk, i, 1] * F[m, 1]
-                                 + B[kk, i, 2] * F[m, 2])
-            G[i, m] = 2.0 * s
+        for r in range(3):
+            T[i, r] = P[i, 0] * W[0, r] + P[i, 1] * W[1, r] + P[i, 2] * W[2, r]
+    for r in range(3):
+        for t in range(r, 3):
+            v = 2.0 * (W[0, r] * T[0, t] + W[1, r] * T[1, t] + W[2, r] * T[2, t])
+            G[r, t] = v
+            G[t, r] = v
+        for L in range(3):
+            FS[r, L] = 2.0 * (T[0, r] * E[0, L] + T[1, r] * E[1, L] + T[2, r] * E[2, L])
 
 
 @numba.njit(cache=True, inline="always")
-def kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, DB, dG):
-    """dG_im/dF_kL (module doc) from B_k = F A_k (kirchhoff_stress computes it); H, FS and
-    DB (6 x 3 x 3) are scratch."""
-    for i in range(3):
-        for t in range(3):
-            s = 0.0
-            for kk in range(6):
-                s += dpsi[kk] * B[kk, i, t]
-            FS[i, t] = 2.0 * s
-    for kk in range(6):
-        for i in range(3):
-            for m in range(3):
-                H[kk, i, m] = B[kk, i, 0] * F[m, 0] + B[kk, i, 1] * F[m, 1] + B[kk, i, 2] * F[m, 2]
-    # DB[p] = sum_q psi_pq B_q first (6 x 6 x 9), then the rank-6 sum: O(6 * 9 * 15), and
-    # dG is symmetric in (i, m) because G is.
+def kirchhoff_tangent(W, E, FS, d2psi, M, U, H, DB, dG):
+    """dG_im/dF_kL (module doc).  With B_q = F A_q = sym-pair (w_j (x) E_l) and H_p = F A_p
+    F^T = sym-pair (w_i (x) w_j), the second-derivative term is sum_p H_p (x) DB_p with
+    DB_p = 4 sum_q psi_pq B_q = 4 W^T M_p E (M_p: the frame matrix of row p of d2psi).  Rows
+    of d2psi that are zero (components the law does not depend on: fn and sn for
+    Holzapfel-Ogden) are skipped.  M, U (3 x 3), H, DB (6 x 3 x 3) are scratch; dG is
+    symmetric in (i, m) because G is."""
+    active = 0
     for p in range(6):
+        nz = False
+        for q in range(6):
+            if d2psi[p, q] != 0.0:
+                nz = True
+        if not nz:
+            continue
+        frame_matrix_of(d2psi[p], M)
+        for j in range(3):
+            for L in range(3):
+                U[j, L] = M[j, 0] * E[0, L] + M[j, 1] * E[1, L] + M[j, 2] * E[2, L]
         for kc in range(3):
             for L in range(3):
-                t = 0.0
-                for q in range(6):
-                    t += d2psi[p, q] * B[q, kc, L]
-                DB[p, kc, L] = 4.0 * t
+                DB[active, kc, L] = 4.0 * (W[0, kc] * U[0, L] + W[1, kc] * U[1, L]
+                                           + W[2, kc] * U[2, L])
+        i = PAIRS[p, 0]
+        j = PAIRS[p, 1]
+        for r in range(3):
+            for t in range(3):
+                H[active, r, t] = 0.5 * (W[i, r] * W[j, t] + W[j, r] * W[i, t])
+        active += 1
     for i in range(3):
         for m in range(i, 3):
             for kc in range(3):
                 for L in range(3):
                     v = 0.0
-                    for p in range(6):
+                    for p in range(active):
                         v += H[p, i, m] * DB[p, kc, L]
                     if i == kc:
                         v += FS[m, L]
@@ -267,12 +298,15 @@ def add_active_tangent(F, f0, ta, dG):
 KERNEL_TEMPLATE = r'''
 import numba
 from plexem.physics.hyperelasticity import (A_FRAME, A_XI, K_ACTIVE_STRESS, K_MATERIAL,
-                                            active_strain_factors, add_active_stress,
-                                            add_active_tangent, elastic_components,
-                                            K_P_REF, add_spherical, add_spherical_tangent,
-                                            kirchhoff_stress,
-                                            kirchhoff_tangent, material_frame,
-                                            scratch_view, structural_tensors, WORK_SIZE)
+                                            K_P_REF, WORK_SIZE, active_strain_factors,
+                                            add_active_stress, add_active_tangent,
+                                            add_spherical, add_spherical_tangent,
+                                            elastic_components, kirchhoff_stress,
+                                            kirchhoff_tangent, material_frame, push_forward,
+                                            scaled_frame, scratch_view)
+
+# Layout of the work array: frame 0, E 9, W 18, T 27, FS 36, P 45, g 54, c 57, dpsi 63,
+# d2psi 69 (6 x 6), cof 105, M 114, U 123, H 132 (6 x 3 x 3), DB 186 (6 x 3 x 3); 240 used.
 
 
 @numba.njit(cache=True, inline="always")
@@ -280,25 +314,27 @@ def _stress(F, a, k, G, work):
     if work.shape[0] < WORK_SIZE:  # the scratch views below are unchecked
         raise ValueError("work: an array of WORK_SIZE numbers expected")
     frame = scratch_view(work, 0, (3, 3))
-    A = scratch_view(work, 9, (6, 3, 3))
-    B = scratch_view(work, 63, (6, 3, 3))
-    c = work[180:186]
-    dpsi = work[186:192]
-    d2psi = scratch_view(work, 192, (6, 6))
-    g = work[228:231]
+    E = scratch_view(work, 9, (3, 3))
+    W = scratch_view(work, 18, (3, 3))
+    g = work[54:57]
+    c = work[57:63]
+    dpsi = work[63:69]
+    d2psi = scratch_view(work, 69, (6, 6))
     material_frame(a[A_FRAME:A_FRAME + 6], frame)
     xi = a[A_XI]
     active_strain_factors(xi, k, g)
-    structural_tensors(frame, g, A)
-    elastic_components(F, A, c)
+    scaled_frame(frame, g, E)
+    push_forward(F, E, W)
+    elastic_components(W, c)
     material_energy(c, k[K_MATERIAL:], dpsi, d2psi)
-    kirchhoff_stress(F, A, dpsi, B, G)
+    kirchhoff_stress(W, E, dpsi, scratch_view(work, 45, (3, 3)), scratch_view(work, 27, (3, 3)),
+                     G, scratch_view(work, 36, (3, 3)))
     # Active stress T_a = -scale * xi (xi < 0 in contraction), along the reference fibre.
     ta = -k[K_ACTIVE_STRESS] * xi
     if ta != 0.0:
         add_active_stress(F, frame[0], ta, G)
     if k[K_P_REF] != 0.0:
-        add_spherical(F, k[K_P_REF], G, scratch_view(work, 231, (3, 3)))
+        add_spherical(F, k[K_P_REF], G, scratch_view(work, 105, (3, 3)))
     return ta
 
 
@@ -313,14 +349,13 @@ def stress_jacobian(F, a, x, k, G, dG, work):
     # G(u) and dG/dF at one point.
     ta = _stress(F, a, k, G, work)
     frame = scratch_view(work, 0, (3, 3))
-    B = scratch_view(work, 63, (6, 3, 3))
-    H = scratch_view(work, 117, (6, 3, 3))
-    FS = scratch_view(work, 171, (3, 3))
-    dpsi = work[186:192]
-    d2psi = scratch_view(work, 192, (6, 6))
-    kirchhoff_tangent(F, dpsi, d2psi, B, H, FS, scratch_view(work, 240, (6, 3, 3)), dG)
+    d2psi = scratch_view(work, 69, (6, 6))
+    kirchhoff_tangent(scratch_view(work, 18, (3, 3)), scratch_view(work, 9, (3, 3)),
+                      scratch_view(work, 36, (3, 3)), d2psi, scratch_view(work, 114, (3, 3)),
+                      scratch_view(work, 123, (3, 3)), scratch_view(work, 132, (6, 3, 3)),
+                      scratch_view(work, 186, (6, 3, 3)), dG)
     if ta != 0.0:
         add_active_tangent(F, frame[0], ta, dG)
     if k[K_P_REF] != 0.0:
-        add_spherical_tangent(F, k[K_P_REF], dG, scratch_view(work, 231, (3, 3)))
+        add_spherical_tangent(F, k[K_P_REF], dG, scratch_view(work, 105, (3, 3)))
 '''

@@ -31,7 +31,7 @@ def validate(values):
                              f"{values[name]:g}")
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def energy(c, prm, dpsi, d2psi):
     bf, bt, bfs = prm[I_BF], prm[I_BT], prm[I_BFS]
     # Green-Lagrange components: E_ii = (c_ii - 1)/2, E_ij = c_ij/2.

@@ -47,7 +47,7 @@ def _switched_exponential(e, a, b):
     return a / (2.0 * b) * (x - 1.0), a * e * x, a * x * (1.0 + 2.0 * b * e * e)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def energy(c, prm, dpsi, d2psi):
     a, b = prm[I_A], prm[I_B]
     for i in range(6):

@@ -17,7 +17,7 @@ def validate(values):
                          f"{values['mu']:g} kPa")
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def energy(c, prm, dpsi, d2psi):
     mu = prm[I_MU]
     for i in range(6):
