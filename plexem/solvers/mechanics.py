@@ -213,7 +213,7 @@ class MechanicsSolver(NonlinearSolver):
                 not PETSc.Options().hasName(prefix + "pc_factor_mat_solver_type"):
             # PETSc's own LU has no pivoting for the zero pressure block: MUMPS by default.
             pc.setFactorSolverType("mumps")
-        if pc.getType() in ("lu", "cholesky") and \
+        if pc.getType() in ("lu", "cholesky") and pc.getFactorSolverType() == "mumps" and \
                 not PETSc.Options().hasName(prefix + "pc_factor_mat_ordering_type"):
             # Dofs numbered in elimination order: PETSc hands that order ("natural") to MUMPS
             # (ICNTL(7) = 1).  Otherwise MUMPS orders ("external"); without this, a solver
