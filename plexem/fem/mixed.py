@@ -65,8 +65,8 @@ import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
 from plexem.fem.geometry import inv3
 from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
-                              _corners, _evaluate_t, _expand, _gather, _jacobian_scratch,
-                              _point_t, _search, element_layout)
+                              _aux_t, _corners, _expand, _gather, _jacobian_scratch,
+                              _point_t, _search, _solution_t, element_layout)
 
 WORK_SIZE = 320
 # True: the paper's three-field method (Pi in P0, the cell mean of G - p J I); False: the
@@ -75,6 +75,15 @@ PROJECTED = True
 # Index of the augmented-Lagrangian coefficient gamma in the constants (-1: none), set by
 # with_augmented_lagrangian.  Two-field only (see the module doc).
 K_AUGMENTED = -1
+
+
+@numba.njit(cache=True, inline="always")
+def _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
+    """u, grad u and the auxiliary fields at point q of cell c; not the auxiliary fields'
+    gradients, which the mechanics kernels do not take (with nodal fibres that is 240 of
+    the point's multiply-adds)."""
+    _solution_t(ue, fam, off, stride, tb, u, gu, True, True)
+    _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, True, False)
 
 
 @numba.njit(cache=True, inline="always")
@@ -138,7 +147,7 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
         rp = 0.0
         for q in range(nq):
             _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
-            _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
             residual_kernel(F, a, x, consts, G, work)
             w = wdet[c, q]
@@ -222,7 +231,7 @@ def cell_quantities(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, str
         vol = 0.0
         for q in range(nq):
             _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
-            _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
             residual_kernel(F, a, x, consts, G, work)
             w = wdet[c, q]
@@ -286,7 +295,7 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
         jint = 0.0
         for q in range(nq):
             _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
-            _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
             jacobian_kernel(F, a, x, consts, G, dG, work)
             w = wdet[c, q]
