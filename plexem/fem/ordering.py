@@ -4,9 +4,9 @@ direct solver factorises.
 A sparse LU's fill and flops are decided by the elimination order.  MUMPS, as Debian
 builds it, has no METIS or SCOTCH ordering: its best, PORD, gives the Q1/P0 u-p Jacobian
 of a 16^3 cube 14.7 M factor entries and 1.0e10 flops.  Numbering the dofs in a nested-
-dissection order of the mesh and letting MUMPS keep it (``-mech_pc_factor_mat_ordering_type
-natural``: PETSc then hands the order to MUMPS as ICNTL(7) = 1, PERM_IN) needs fewer
-(scaling/README.md, "Session 7").
+dissection order of the mesh and letting MUMPS keep it (the mechanics solver then sets the
+PCFactor ordering ``natural``, which PETSc hands to MUMPS as ICNTL(7) = 1, PERM_IN) needs
+13.1 M and 7.6e9 there (scaling/README.md, "Session 7").
 
 The dissection is geometric (recursive coordinate bisection, George 1973): a subdomain's
 vertices are split at the median coordinate of its longest extent, and the separator is
@@ -14,8 +14,10 @@ the set of vertices on the upper side that share a cell with a vertex on the low
 Each side is ordered first (recursively), the separator last.  A cell (its P0 dofs) goes
 with the lower side if it has a vertex there, else with the upper side: then it touches
 only its side and the separator, so no cell enters a separator.  The order is valid for
-any mesh (it is a permutation); it is good where coordinate planes cut the mesh into
-pieces with small interfaces, as they do for slabs, beams, rings and the ventricle.
+any mesh (it is a permutation); whether it beats the solver's own is the mesh's affair:
+measured better on the cube, no slower on the cantilever (more flops, fewer entries), worse
+on the ring of the MMS (8.5e9 flops against 5.7e9), whose coordinate cuts cross the cells
+obliquely.
 """
 
 import numpy as np

@@ -169,7 +169,7 @@ class MechanicsSolver(NonlinearSolver):
         self._xi_full = np.zeros(mesh.num_vertices)
         dirichlet = self._dirichlet_conditions()
         # The dof numbering: a nested-dissection one (plexem.fem.ordering) is the elimination
-        # order of a serial MUMPS factorisation (run/mech_direct.opts).  On several ranks
+        # order of a serial MUMPS factorisation (run/mech_lagged_lu.opts).  On several ranks
         # MUMPS orders the distributed matrix itself, so the numbering stays natural.
         ordering = options.get_string(prefix + "dof_ordering", "natural", choices=ORDERINGS)
         if mesh.comm.size > 1:
