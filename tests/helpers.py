@@ -1,4 +1,5 @@
-"""Shared test utilities: options set for one block, plexem run as a subprocess."""
+"""Shared test utilities: options set for one block, plexem run as a subprocess, solutions
+gathered over ranks by coordinates."""
 
 import contextlib
 import json
@@ -6,6 +7,7 @@ import os
 import subprocess
 import sys
 
+import numpy as np
 from petsc4py import PETSc
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -54,3 +56,19 @@ def run_plexem(args, ranks=1, timeout=900):
 def summary(output_dir):
     with open(os.path.join(output_dir, "summary.json")) as fh:
         return json.load(fh)
+
+
+def by_coordinates(ms):
+    """(nodal displacements, cell pressures) of all ranks, sorted by vertex coordinates and
+    cell centroids: two distributions of the same mesh may place and order them
+    differently."""
+    mesh = ms.mesh
+    comm = mesh.comm
+    centroids = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
+    out = []
+    for x, v in ((mesh.coordinates, ms.displacement()), (centroids, ms.pressure())):
+        x = np.concatenate(comm.allgather(np.round(x, 9)))
+        v = np.concatenate(comm.allgather(v))
+        x, first = np.unique(x, axis=0, return_index=True)
+        out.append(v[first])
+    return out

@@ -5,7 +5,7 @@ on curved faces (the nodal change of basis of plexem.fem.frames); the ring MMS."
 import numba
 import numpy as np
 import pytest
-from helpers import petsc_options
+from helpers import by_coordinates, petsc_options
 from mpi4py import MPI
 from petsc4py import PETSc
 
@@ -358,22 +358,6 @@ def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
     assert (out / "mms_ring_errors.png").exists()
 
 
-def _by_coordinates(ms):
-    """(nodal displacements, cell pressures) of all ranks, sorted by vertex coordinates and
-    cell centroids: two distributions of the same mesh may place and order them
-    differently."""
-    mesh = ms.mesh
-    comm = mesh.comm
-    centroids = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
-    out = []
-    for x, v in ((mesh.coordinates, ms.displacement()), (centroids, ms.pressure())):
-        x = np.concatenate(comm.allgather(np.round(x, 9)))
-        v = np.concatenate(comm.allgather(v))
-        x, first = np.unique(x, axis=0, return_index=True)
-        out.append(v[first])
-    return out
-
-
 def _solve_active_cube(opts):
     """The active cube on 4^3 cells (xi = -0.06 (1 + y), symmetry planes) solved under the
     options ``opts``; returns the solver."""
@@ -394,7 +378,7 @@ def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     def solve(opts):
         ms = _solve_active_cube(opts)
         assert ms.snes.getKSP().getPC().getType() == opts.get("mech_pc_type", "lu")
-        return _by_coordinates(ms)[0], ms.ksp_iterations
+        return by_coordinates(ms)[0], ms.ksp_iterations
 
     fs = dict(options_from_file("run/mech_newton.opts"))
     fs.update(options_from_file("run/mech.opts"))
@@ -429,14 +413,14 @@ def test_reused_factorisation_rebuilt_when_stale_keeps_newton_and_solution():
     assert reused.preconditioner_rebuilds >= 2
     assert reused.failed_newton_iterations == [] and len(reused.newton_iterations) == 2
     assert reused.newton_iterations == fresh.newton_iterations
-    u_fresh, u_reused = _by_coordinates(fresh)[0], _by_coordinates(reused)[0]
+    u_fresh, u_reused = by_coordinates(fresh)[0], by_coordinates(reused)[0]
     assert np.abs(u_reused - u_fresh).max() < 1e-9
     # With a lag of 2 and the file's Krylov settings: the factorisation is reused (more Krylov
     # iterations than Newton iterations), no step is cut, the solution is unchanged.
     reused = solve(dict(as_file, **tight, mech_snes_lag_preconditioner="2"))
     assert sum(reused.ksp_iterations) > sum(reused.newton_iterations)
     assert reused.failed_newton_iterations == [] and len(reused.newton_iterations) == 2
-    assert np.abs(_by_coordinates(reused)[0] - u_fresh).max() < 1e-9
+    assert np.abs(by_coordinates(reused)[0] - u_fresh).max() < 1e-9
 
 
 @pytest.mark.parallel
@@ -456,7 +440,7 @@ def test_augmented_lagrangian_keeps_the_solution_and_the_taylor_slope():
 
     plain, al = solve(), solve(mech_augmented_lagrangian="2.0")
     assert al.constants[he.K_AUGMENTED] == 2.0
-    (u0, p0), (u1, p1) = _by_coordinates(plain), _by_coordinates(al)
+    (u0, p0), (u1, p1) = by_coordinates(plain), by_coordinates(al)
     assert np.abs(u0 - u1).max() < 1e-8
     assert np.abs(p0 - p1).max() < 1e-8
     assert np.abs(u0).max() > 1e-2  # it did deform
@@ -540,7 +524,7 @@ def test_fieldsplit_with_augmented_lagrangian_and_pressure_mass_agrees_with_dire
             ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs(), material="neo_hookean")
             ms.set_activation(np.full(mesh.num_vertices, -0.06) * (1 + mesh.coordinates[:, 1]))
             ms.solve()
-        return _by_coordinates(ms)[0], ms
+        return by_coordinates(ms)[0], ms
 
     fs = dict(options_from_file("run/mech_newton.opts"))
     fs.update(options_from_file("run/mech.opts"))

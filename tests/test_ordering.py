@@ -3,7 +3,7 @@ separators, the order MUMPS keeps, less fill than MUMPS' own ordering, the same 
 
 import numpy as np
 import pytest
-from helpers import petsc_options
+from helpers import by_coordinates, petsc_options
 from petsc4py import PETSc
 
 from plexem.fem.ordering import nested_dissection, point_permutation
@@ -93,21 +93,8 @@ def test_nested_dissection_numbering_gives_the_same_solution(comm):
         ms = _cube_solver(4, ordering, comm=PETSc.COMM_WORLD)
         assert ms.space.ordering == (ordering if comm.size == 1 else "natural")
         ms.solve()
-        out.append((ms.newton_iterations, *_gathered(ms, comm)))
+        out.append((ms.newton_iterations, *by_coordinates(ms)))
     assert out[0][0] == out[1][0]
     assert np.abs(out[0][1] - out[1][1]).max() < 1e-10
     assert np.abs(out[0][2] - out[1][2]).max() < 1e-8
 
-
-def _gathered(ms, comm):
-    """(nodal displacements, cell pressures) of all ranks, sorted by vertex coordinates and
-    cell centroids (two distributions of one mesh may differ)."""
-    mesh = ms.mesh
-    centroids = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
-    out = []
-    for x, v in ((mesh.coordinates, ms.displacement()), (centroids, ms.pressure())):
-        x = np.concatenate(comm.allgather(np.round(x, 9)))
-        v = np.concatenate(comm.allgather(v))
-        _, first = np.unique(x, axis=0, return_index=True)
-        out.append(v[first])
-    return out
