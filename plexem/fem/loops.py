@@ -184,13 +184,6 @@ def _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, value, grad):
 
 
 @numba.njit(cache=True, inline="always")
-def _evaluate_t(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
-    """Solution and aux at point q of cell c, from the basis table tb of _point_t."""
-    _solution_t(ue, fam, off, stride, tb, u, gu, True, True)
-    _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, True, True)
-
-
-@numba.njit(cache=True, inline="always")
 def _add_blocks(kb, active, w, fam, tb, g0, g1, g2, g3):
     """kb[k, l] += w * (test basis) G_kl (trial basis) for the blocks with a nonzero G_kl.
 
