@@ -220,7 +220,12 @@ class FunctionSpace:
         masks, cart = self._constrained()
         self.section = self._make_section(masks)
         set_local_section(self.dm, self.section)
-        self._number(self.dm, masks)
+        # The point order of the global numbering (None: the chart's), shared by both DMs.
+        perm = None
+        if self.ordering == "nested_dissection":
+            perm = PETSc.IS().createGeneral(point_permutation(self.mesh).astype(PETSc.IntType),
+                                            comm=PETSc.COMM_SELF)
+        self._number(self.dm, masks, perm)
         self.global_section = self.dm.getGlobalSection()
         self.has_frames = cart is not None
         self._dm_cart = None
@@ -228,17 +233,16 @@ class FunctionSpace:
             # The same dofs without the frame constraints: the layout of P's rows.
             self._dm_cart = self.mesh.dm.clone()
             set_local_section(self._dm_cart, self._make_section(cart))
-            self._number(self._dm_cart, cart)
+            self._number(self._dm_cart, cart, perm)
 
-    def _number(self, dm, masks):
-        """The global numbering of ``dm``'s dofs in the space's ordering.  Local vectors keep
-        the chart's order (DMGetLocalToGlobalMapping assumes it), so only the global
-        section is made from a permuted copy of the local one: each rank numbers its owned
-        dofs in that point order."""
-        if self.ordering == "natural":
+    def _number(self, dm, masks, perm):
+        """The global numbering of ``dm``'s dofs in the point order ``perm`` (None: the
+        chart's, DMPlex's own).  Local vectors keep the chart's order
+        (DMGetLocalToGlobalMapping assumes it), so only the global section is made from a
+        permuted copy of the local one: each rank numbers its owned dofs in that order."""
+        if perm is None:
             return
-        perm = point_permutation(self.mesh).astype(PETSc.IntType)
-        local = self._make_section(masks, PETSc.IS().createGeneral(perm, comm=PETSc.COMM_SELF))
+        local = self._make_section(masks, perm)
         dm.setGlobalSection(local.createGlobalSection(dm.getPointSF()))
 
     def _make_section(self, masks, perm=None):
