@@ -78,7 +78,7 @@ K_AUGMENTED = -1
 
 
 @numba.njit(cache=True, inline="always")
-def _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
+def _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
     """u, grad u and the auxiliary fields at point q of cell c; not the auxiliary fields'
     gradients, which the mechanics kernels do not take (with nodal fibres that is 240 of
     the point's multiply-adds)."""
@@ -147,7 +147,7 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
         rp = 0.0
         for q in range(nq):
             _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
-            _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
             residual_kernel(F, a, x, consts, G, work)
             w = wdet[c, q]
@@ -231,7 +231,7 @@ def cell_quantities(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, str
         vol = 0.0
         for q in range(nq):
             _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
-            _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
             residual_kernel(F, a, x, consts, G, work)
             w = wdet[c, q]
@@ -295,7 +295,7 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
         jint = 0.0
         for q in range(nq):
             _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
-            _evaluate(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
+            _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
             jacobian_kernel(F, a, x, consts, G, dG, work)
             w = wdet[c, q]

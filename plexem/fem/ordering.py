@@ -37,18 +37,19 @@ def nested_dissection(coords, cell_vertices, leaf=8):
     nv, nc = coords.shape[0], cell_vertices.shape[0]
     side = np.full(nv, -1, dtype=np.int8)  # 0 lower, 1 upper, -1 outside the subdomain
     kinds, indices = [], []
-    # An explicit stack (no recursion limit): ("split", verts, cells) or ("emit", verts).
-    stack = [("split", np.arange(nv), np.arange(nc))]
+
+    def emit(verts, cells):
+        kinds.extend([np.zeros(len(verts), dtype=np.int8), np.ones(len(cells), dtype=np.int8)])
+        indices.extend([verts, cells])
+
+    none = np.zeros(0, dtype=np.int64)
+    # An explicit stack (no recursion limit): (split?, verts, cells); a separator is emitted
+    # as it is, with no cells.
+    stack = [(True, np.arange(nv), np.arange(nc))]
     while stack:
-        task = stack.pop()
-        if task[0] == "emit":
-            kinds.append(np.zeros(len(task[1]), dtype=np.int8))
-            indices.append(task[1])
-            continue
-        _, verts, cells = task
-        if len(verts) <= leaf:
-            kinds += [np.zeros(len(verts), dtype=np.int8), np.ones(len(cells), dtype=np.int8)]
-            indices += [verts, cells]
+        split, verts, cells = stack.pop()
+        if not split or len(verts) <= leaf:
+            emit(verts, cells)
             continue
         x = coords[verts]
         axis = int(np.argmax(x.max(axis=0) - x.min(axis=0)))
@@ -56,8 +57,7 @@ def nested_dissection(coords, cell_vertices, leaf=8):
         median = np.partition(values, len(values) // 2)[len(values) // 2]
         upper = values >= median
         if upper.all() or not upper.any():  # all on one coordinate: nothing to split
-            kinds += [np.zeros(len(verts), dtype=np.int8), np.ones(len(cells), dtype=np.int8)]
-            indices += [verts, cells]
+            emit(verts, cells)
             continue
         side[verts] = upper
         cs = side[cell_vertices[cells]]  # len(cells) x k
@@ -71,12 +71,10 @@ def nested_dissection(coords, cell_vertices, leaf=8):
         lower_v = verts[~upper]
         upper_v = verts[upper & ~mark[verts]]
         # Order: lower side, upper side, separator (the stack pops the last pushed first).
-        stack.append(("emit", sep))
-        stack.append(("split", upper_v, cells[~lower_cell]))
-        stack.append(("split", lower_v, cells[lower_cell]))
-    kind = np.concatenate(kinds) if kinds else np.zeros(0, dtype=np.int8)
-    index = np.concatenate(indices) if indices else np.zeros(0, dtype=np.int64)
-    return kind, index
+        stack.append((False, sep, none))
+        stack.append((True, upper_v, cells[~lower_cell]))
+        stack.append((True, lower_v, cells[lower_cell]))
+    return np.concatenate(kinds), np.concatenate(indices)
 
 
 def point_permutation(mesh, leaf=8):
