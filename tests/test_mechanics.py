@@ -370,6 +370,42 @@ def _solve_active_cube(opts):
 
 
 @pytest.mark.parallel
+def test_ring_mms_load_steps_follow_the_manufactured_amplitude():
+    """The ring MMS at the paper's amplitude with Holzapfel-Ogden (80 cells): the load steps
+    solve the manufactured problems of amplitudes lam (MechanicsSolver.set_load_path) and
+    converge, ending with the amplitude-1 loads; scaling the amplitude-1 loads by lam
+    instead fails (measured: an element inverts at factor 1/128, the exact stress being
+    exponential in the amplitude)."""
+    from plexem.experiments.mms_ring import solve_level
+    from plexem.physics import mechanics_mms as mms
+
+    mesh = _ring()
+    opts = dict(mech_snes_linesearch_type="basic", mech_load_steps=2, mech_snes_linf_rtol=1e-12)
+    with petsc_options(**opts):
+        ms, kernels, consts, its = solve_level(mesh, "holzapfel_ogden", 1.0)
+        assert ms.load_factor == 1.0 and consts[-1] == 1.0
+        load1 = ms.space.create_global_vec()
+        Form(ms.space, kernels["load_residual"], None, constants=consts, aux=ms.aux,
+             quadrature_order=3).assemble_residual(ms.solution, load1)
+        assert (ms.body_load - load1).norm() <= 1e-12 * load1.norm()
+        r = ms.residual_vec.duplicate()
+        ms.snes.computeFunction(ms.solution, r)
+        rinf = r.norm(PETSc.NormType.NORM_INFINITY)
+        assert rinf < 1e-7 + 1e-12 * load1.norm(PETSc.NormType.NORM_INFINITY)
+        # The key's Dirichlet values are the amplitude-1 exact displacement.
+        x = mesh.coordinates
+        key = np.flatnonzero((np.abs(np.degrees(np.arctan2(x[:, 2], x[:, 0]))) < 10)
+                             & (np.hypot(x[:, 0], x[:, 2]) > 0.5 - 1e-6))
+        assert len(key) > 0
+        exact = mms.exact_displacement_numpy(x[key], 1.0)
+        assert np.abs(ms.displacement()[key] - exact).max() < 1e-10
+        # The same loads scaled linearly by the load factor (no path): Newton fails.
+        linear = MechanicsSolver(mesh, ms.fibres, ms.bcs, material="holzapfel_ogden")
+        linear.set_body_load(ms.body_load)
+        with pytest.raises(SolverDivergedError, match="inverted"):
+            linear.solve()
+
+
 def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     """run/mech.opts (FGMRES, Schur fieldsplit, GAMG with the rigid-body near-null space on
     the displacement) gives the MUMPS solution of the active cube to 1e-7."""

@@ -25,7 +25,12 @@ paper's Figure 2, right) and the finest fields in mms_ring.xdmf.
 radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden parameters,
 the exact stress grows from 2 kPa at r = 0.25 to 2e8 kPa at r = 0.5, by a factor e every
 0.004 cm there: meshes that resolve that (h << 0.004 cm) are far beyond these levels, so
-the errors are pre-asymptotic (tests/test_mechanics.py has the measured figures).
+the errors are pre-asymptotic (tests/test_mechanics.py has the measured figures; at 80,
+640 and 4,864 cells they grow: Pi 7.9e4, 4.1e5, 7.3e5).  Smaller amplitudes converge
+(docs/results/mms_ring).
+
+The load steps (-mech_load_steps) follow the amplitude: the step to factor lam solves the
+manufactured problem of amplitude lam s (solve_level).
 """
 
 import numpy as np
@@ -64,11 +69,20 @@ def _label_key(mesh, name="key"):
 
 def solve_level(mesh, material, amplitude=1.0):
     """Solve one level; returns the solver, the MMS kernels and their constants (the
-    mechanics constants, then the amplitude), and the Newton iterations."""
+    mechanics constants, then the amplitude), and the Newton iterations.
+
+    The load steps (-mech_load_steps, halved on failure) follow the manufactured solution
+    itself: the step to factor lam solves the manufactured problem of amplitude
+    lam * ``amplitude`` (its boundary values and body load; MechanicsSolver.set_load_path),
+    starting from the previous step's solution.  Scaling the amplitude-1 loads by lam
+    instead asks at small lam for the huge stresses of the full solution (with
+    Holzapfel-Ogden they grow exponentially with the amplitude) from an almost undeformed
+    ring: at the paper's amplitude an element inverted at factor 1/128 on 80 cells."""
     fibres = mms.ring_frame(mesh.coordinates[mesh.cell_vertices].mean(axis=1))
+    current = [amplitude]  # the amplitude of the load step being solved
 
     def exact(x):
-        return mms.exact_displacement_numpy(x, amplitude)
+        return mms.exact_displacement_numpy(x, current[0])
 
     def exact_normal(x, n):
         return np.einsum("ij,ij->i", exact(x), n)
@@ -80,13 +94,17 @@ def solve_level(mesh, material, amplitude=1.0):
     kernels = dict(zip(ENTRIES, specialise(mms.KERNEL_TEMPLATE,
                                            {"stress_kernel": ms.stress_residual}, ENTRIES)))
     consts = np.append(ms.constants, amplitude)
-    load_form = Form(ms.space, kernels["load_residual"], None, constants=consts,
+    load_form = Form(ms.space, kernels["load_residual"], None, constants=consts.copy(),
                      aux=ms.aux, quadrature_order=3)
     load = ms.space.create_global_vec()
-    load_form.assemble_residual(ms.solution, load)
+
+    def path(lam):
+        current[0] = lam * amplitude
+        load_form.constants[-1] = current[0]
+        load_form.assemble_residual(ms.solution, load)
+
     ms.set_body_load(load)
-    # Start from the interpolant of the exact displacement and pressure scaled by the
-    # first load factor: Newton then follows the load path.
+    ms.set_load_path(path)
     its = ms.solve(where=f"on mesh {mesh.name} ({mesh.num_global_cells} cells)")
     return ms, kernels, consts, its
 

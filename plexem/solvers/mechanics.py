@@ -112,7 +112,8 @@ class MechanicsSolver(NonlinearSolver):
     active     'strain' (paper), 'stress' (T_a = -active_stress_scale * xi along f0), 'none'
     activation_values  overrides of plexem.physics.activation.ACTIVATION (gamma0, K0)
     Body loads (manufactured solutions): ``set_body_load(vec)``, a global Vec subtracted
-    from the residual times the load factor.
+    from the residual times the load factor; ``set_load_path(path)`` for loads that are
+    not linear in it.
     """
 
     def __init__(self, mesh, fibres, bcs=(), material=None, material_values=None,
@@ -165,6 +166,7 @@ class MechanicsSolver(NonlinearSolver):
         self.bcs = list(bcs)
         self.load_factor = 1.0
         self.body_load = None
+        self.load_path = None
         self._check_fibres(fibres)
         self._xi_full = np.zeros(mesh.num_vertices)
         dirichlet = self._dirichlet_conditions()
@@ -290,7 +292,7 @@ class MechanicsSolver(NonlinearSolver):
         def value(x, n):
             g = np.asarray(base(x, n), dtype=float).reshape(len(x)) if callable(base) else \
                 np.full(len(x), float(base))
-            return self.load_factor * g
+            return self._value_factor() * g
         return value
 
     def _scaled(self, base, comps):
@@ -300,13 +302,18 @@ class MechanicsSolver(NonlinearSolver):
                 v = np.asarray(base(x), dtype=float).reshape(len(x), -1)
                 if v.shape[1] == 3 and comps is not None:
                     v = v[:, list(comps)]
-                return self.load_factor * v
+                return self._value_factor() * v
             v = np.broadcast_to(np.asarray(base, dtype=float), (3,)) if np.ndim(base) else \
                 np.full(3, float(base))
             if comps is not None:
                 v = v[list(comps)]
-            return self.load_factor * np.tile(v[:len(v)], (len(x), 1))
+            return self._value_factor() * np.tile(v[:len(v)], (len(x), 1))
         return value
+
+    def _value_factor(self):
+        """What the body load and the Dirichlet / normal-displacement values are scaled by:
+        the load factor, or 1 along a load path (set_load_path), which sets them itself."""
+        return 1.0 if self.load_path is not None else self.load_factor
 
     def _boundary_forms(self):
         forms = []
@@ -337,6 +344,8 @@ class MechanicsSolver(NonlinearSolver):
 
     def _update_loads(self, t=None):
         lam = self.load_factor
+        if self.load_path is not None:
+            self.load_path(lam)
         for bc, k in self._boundary_constants:
             if bc.kind == "pressure":
                 v = bc.value(t if t is not None else lam) if callable(bc.value) else bc.value
@@ -446,7 +455,7 @@ class MechanicsSolver(NonlinearSolver):
             libpetsc().SNESSetFunctionDomainError(ctypes.c_void_p(snes.handle))
             return
         if self.body_load is not None:
-            f.axpy(-self.load_factor, self.body_load)
+            f.axpy(-self._value_factor(), self.body_load)
 
     def _converged(self, snes, it, norms):
         fnorm = snes.getFunction()[0].norm(PETSc.NormType.NORM_INFINITY)
@@ -471,6 +480,22 @@ class MechanicsSolver(NonlinearSolver):
             raise MechanicsError(f"body load: a global Vec of sizes "
                                  f"{self.residual_vec.getSizes()} expected, got {vec.getSizes()}")
         self.body_load = vec
+
+    def set_load_path(self, path):
+        """Loads that do not scale linearly with the load factor: ``path(lam)`` is called
+        before each load step (and each cut one) with its factor lam in (0, 1], and sets
+        the body load (set_body_load's Vec, changed in place) and the values the Dirichlet
+        and normal-displacement functions return for lam; these are then used as they
+        stand, not times lam.  Tractions, follower pressures and xi still scale with lam.
+        A manufactured solution needs it: its loads for the amplitude lam s are not lam
+        times those for s (with Holzapfel-Ogden they grow exponentially in s), so scaling
+        them linearly makes the early steps far harder than the last (the ring MMS at the
+        paper's amplitude: an element inverted at factor 1/128 on 80 cells).  None removes
+        the path."""
+        if path is not None and not callable(path):
+            raise MechanicsError(f"load path: a callable of the load factor expected, got "
+                                 f"{path!r}")
+        self.load_path = path
 
     def set_activation(self, xi):
         """Nodal xi (local vertex array) driving the active strain / stress."""
