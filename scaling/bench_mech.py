@@ -19,7 +19,10 @@ The second anchor, the community cantilever of run/beam.opts (10 x 1 x 1 mm, Guc
 clamped at x = 0, follower pressure 0.004 kPa on z = 0), is solved with the same solver
 options on a ``-beam_faces`` grid (default 110 x 11 x 11 hexahedra, 61,263 dofs, beside
 fenics-pulse's 64,000; 0 skips it) and reported under ``beam``.
-Writes DIR/bench.json and prints a table.  A benchmark, not a test.
+Writes DIR/bench.json and prints a table.  A benchmark, not a test.  Since this shared
+machine's speed moves by up to 2x over hours, bench.json also records the dense speed
+before and after the runs (``dgemm_gflops_before_after``, a 1000 x 1000 matrix product on
+rank 0) and the share of the CPUs other processes used meanwhile (``others_cpu_share``).
 """
 
 import json
@@ -39,7 +42,7 @@ if "-options_file" not in sys.argv:
                      os.path.join(os.path.dirname(__file__), "..", "run", "mech_lagged_lu.opts")]
 PETSc = init(sys.argv)
 
-from machine import openblas_core  # noqa: E402
+from machine import CPUWindow, dgemm_gflops, openblas_core  # noqa: E402
 
 from plexem import options  # noqa: E402
 from plexem.mesh.build import create_box  # noqa: E402
@@ -141,15 +144,20 @@ def main():
         raise options.OptionError(f"-beam_faces: expected three positive integers or 0, "
                                   f"got {beam_faces}")
     comm = PETSc.COMM_WORLD.tompi4py()
+    speed = [dgemm_gflops()]
+    window = CPUWindow(comm)
     results = [case(s, xi) for s in sizes]
     beam = beam_case(beam_faces) if min(beam_faces) > 0 else None
+    others = window.share()
+    speed.append(dgemm_gflops())
     for a, b in zip(results, results[1:]):
         ratio = b["ksp_per_newton"] / max(a["ksp_per_newton"], 1e-300)
         b["ksp_growth_per_halving"] = ratio ** (np.log(2) / np.log(b["n"] / a["n"]))
     summary = dict(results[0])
     summary.update({"ranks": comm.size, "cases": results,
                     "target_seconds_per_newton_16": 0.3, "reference_newton_iterations": 21,
-                    "beam": beam, "openblas_core": openblas_core()})
+                    "beam": beam, "openblas_core": openblas_core(),
+                    "dgemm_gflops_before_after": speed, "others_cpu_share": others})
     options.check_unused()
     if comm.rank == 0:
         os.makedirs(out, exist_ok=True)
@@ -167,8 +175,9 @@ def main():
             print(f"beam {'x'.join(map(str, beam['faces']))}: {beam['dofs']} dofs, "
                   f"{beam['newton_iterations']} Newton, {beam['ksp_per_newton']:.1f} ksp/N, "
                   f"{beam['seconds_per_newton']:.3f} s/N (fenics-pulse: 4 s/N at 64,000 dofs)")
-        print(f"OpenBLAS kernels: {summary['openblas_core']}; "
-              f"written {os.path.join(out, 'bench.json')}")
+        print(f"OpenBLAS kernels: {summary['openblas_core']}; dgemm {speed[0]:.1f} / "
+              f"{speed[1]:.1f} GFlop/s before / after (rank 0); others' CPU share "
+              f"{others:.2f}; written {os.path.join(out, 'bench.json')}")
 
 
 if __name__ == "__main__":

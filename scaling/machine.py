@@ -44,3 +44,21 @@ def openblas_core():
         return None
     name.restype = ctypes.c_char_p
     return name().decode()
+
+
+def dgemm_gflops(n=1000, repeats=5):
+    """The machine's dense floating-point speed now, as the benchmarks see it: the best of
+    ``repeats`` n x n numpy matrix products (OpenBLAS, with the threads run/env.sh sets),
+    in GFlop/s.  On this shared virtual machine the same code's timings move by up to 2x
+    over hours (scaling/README.md, "Session 7"); recording this beside them says which
+    speed they were taken at."""
+    rng = np.random.default_rng(0)
+    a = rng.standard_normal((n, n))
+    b = rng.standard_normal((n, n))
+    a @ b  # warm-up
+    best = np.inf
+    for _ in range(repeats):
+        t = time.perf_counter()
+        a @ b
+        best = min(best, time.perf_counter() - t)
+    return 2.0 * n ** 3 / best / 1e9

@@ -354,6 +354,13 @@ def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
     assert abs(s["rate_u_h1"] - 1) < 0.1, s
     assert abs(s["rate_pi_l2"] - 1) < 0.1, s
     assert s["rate_p_l2"] > 0.9, s  # 1.18: slightly faster on these meshes
+    # The successive rates are the slopes between levels; the fit lies within their range.
+    for key in ("pi_l2", "p_l2", "u_h1"):
+        pairs = s[f"successive_rates_{key}"]
+        assert len(pairs) == 2
+        slopes = np.diff(np.log(s[f"error_{key}"])) / np.diff(np.log(s["h"]))
+        assert np.allclose(pairs, slopes, rtol=1e-12)
+        assert min(pairs) - 1e-12 <= s[f"rate_{key}"] <= max(pairs) + 1e-12
     assert "u.n = u_exact.n" in s["boundary_conditions"]
     assert (out / "mms_ring_errors.png").exists()
 
@@ -399,6 +406,8 @@ def test_ring_mms_load_steps_follow_the_manufactured_amplitude():
         assert len(key) > 0
         exact = mms.exact_displacement_numpy(x[key], 1.0)
         assert np.abs(ms.displacement()[key] - exact).max() < 1e-10
+        with pytest.raises(MechanicsError, match="load path: a callable"):
+            ms.set_load_path(1.0)
         # The same loads scaled linearly by the load factor (no path): Newton fails.
         linear = MechanicsSolver(mesh, ms.fibres, ms.bcs, material="holzapfel_ogden")
         linear.set_body_load(ms.body_load)

@@ -18,8 +18,9 @@ is prescribed on a key, the outer faces within 20 degrees of the +x axis (label 
 the same region on every level), and u.n = u_exact.n on the rest of the curved faces.
 Refined
 -mms_refinements times from -mesh_size; errors of Pi and p in L2 and of u in H1 (3^3 Gauss
-points), least-squares rates, mean Newton iterations, a PNG of error against dofs (the
-paper's Figure 2, right) and the finest fields in mms_ring.xdmf.
+points), least-squares rates and the rates between successive levels, mean Newton
+iterations, a PNG of error against dofs (the paper's Figure 2, right) and the finest fields
+in mms_ring.xdmf.
 
 -mms_amplitude s (default 1, the paper's) scales the manufactured displacement.  At s = 1 the
 radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden parameters,
@@ -36,7 +37,7 @@ manufactured problem of amplitude lam s (solve_level).
 import numpy as np
 
 from plexem import options
-from plexem.experiments.poisson import convergence_rate
+from plexem.experiments.poisson import convergence_rate, successive_rates
 from plexem.fem.assembly import Aux, Form, integrate
 from plexem.fem.codegen import specialise
 from plexem.io.summary import write_summary
@@ -157,7 +158,10 @@ def run(output_dir, comm):
         "ranks": comm.size, "h": h, "cells": cells, "dofs": dofs,
         "error_pi_l2": epi, "error_p_l2": ep, "error_u_h1": eu,
         "rate_pi_l2": convergence_rate(h, epi), "rate_p_l2": convergence_rate(h, ep),
-        "rate_u_h1": convergence_rate(h, eu), "newton_its_mean": float(np.mean(its)),
+        "rate_u_h1": convergence_rate(h, eu),
+        "successive_rates_pi_l2": successive_rates(h, epi),
+        "successive_rates_p_l2": successive_rates(h, ep),
+        "successive_rates_u_h1": successive_rates(h, eu), "newton_its_mean": float(np.mean(its)),
         "newton_its": its,
         "boundary_conditions": "u.n = u_exact.n on inner/outer (exact, nodal change of "
                                "basis), exact traction on top/bottom and exact tangential "
@@ -171,6 +175,9 @@ def run(output_dir, comm):
         _plot(output_dir, summary)
         print(f"[mms_ring] rates: Pi {summary['rate_pi_l2']:.2f}, p {summary['rate_p_l2']:.2f}, "
               f"u {summary['rate_u_h1']:.2f}; mean Newton {summary['newton_its_mean']:.1f}")
+        last = {k: summary[f"successive_rates_{k}"][-1] for k in ("pi_l2", "p_l2", "u_h1")}
+        print(f"[mms_ring] rates between the two finest levels: Pi {last['pi_l2']:.2f}, "
+              f"p {last['p_l2']:.2f}, u {last['u_h1']:.2f}")
     return summary
 
 

@@ -32,6 +32,13 @@ def convergence_rate(h, err):
     return float(np.polyfit(np.log(h), np.log(err), 1)[0])
 
 
+def successive_rates(h, err):
+    """The slopes of log(err) against log(h) between successive levels (coarse to fine):
+    the least-squares rate weighs the pre-asymptotic coarse levels as much as the fine."""
+    h, err = np.log(np.asarray(h, dtype=float)), np.log(np.asarray(err, dtype=float))
+    return [float(v) for v in np.diff(err) / np.diff(h)]
+
+
 def solve(mesh, labels, problem="linear", prefix="poisson_"):
     """Solve one Poisson problem on ``mesh``; returns (space, u, newton iterations)."""
     bcs = [DirichletBC("u", label, value=poisson.exact_numpy) for label in labels]

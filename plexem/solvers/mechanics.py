@@ -483,15 +483,15 @@ class MechanicsSolver(NonlinearSolver):
 
     def set_load_path(self, path):
         """Loads that do not scale linearly with the load factor: ``path(lam)`` is called
-        before each load step (and each cut one) with its factor lam in (0, 1], and sets
-        the body load (set_body_load's Vec, changed in place) and the values the Dirichlet
-        and normal-displacement functions return for lam; these are then used as they
-        stand, not times lam.  Tractions, follower pressures and xi still scale with lam.
-        A manufactured solution needs it: its loads for the amplitude lam s are not lam
-        times those for s (with Holzapfel-Ogden they grow exponentially in s), so scaling
-        them linearly makes the early steps far harder than the last (the ring MMS at the
-        paper's amplitude: an element inverted at factor 1/128 on 80 cells).  None removes
-        the path."""
+        before each load step (and each cut one) with its factor lam, and after a failure
+        with the last converged one (possibly 0); it sets the body load (set_body_load's
+        Vec, changed in place) and the values the Dirichlet and normal-displacement
+        functions return for lam, which are then used as they stand, not times lam.
+        Tractions, follower pressures and xi still scale with lam.  A manufactured
+        solution needs it: its loads for the amplitude lam s are not lam times those for s
+        (with Holzapfel-Ogden they grow exponentially in s), so scaling them linearly makes
+        the early steps far harder than the last (the ring MMS at the paper's amplitude:
+        an element inverted at factor 1/128 on 80 cells).  None removes the path."""
         if path is not None and not callable(path):
             raise MechanicsError(f"load path: a callable of the load factor expected, got "
                                  f"{path!r}")
