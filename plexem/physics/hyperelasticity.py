@@ -197,14 +197,20 @@ def kirchhoff_stress(W, E, dpsi, P, T, G, FS):
 
 
 @numba.njit(cache=True, inline="always")
-def kirchhoff_tangent(W, E, FS, d2psi, M, U, H, DB, dG):
+def kirchhoff_tangent(W, E, FS, d2psi, M, U, DB, dG):
     """dG_im/dF_kL (module doc).  With B_q = F A_q = sym-pair (w_j (x) E_l) and H_p = F A_p
     F^T = sym-pair (w_i (x) w_j), the second-derivative term is sum_p H_p (x) DB_p with
     DB_p = 4 sum_q psi_pq B_q = 4 W^T M_p E (M_p: the frame matrix of row p of d2psi).  Rows
     of d2psi that are zero (components the law does not depend on: fn and sn for
-    Holzapfel-Ogden) are skipped.  M, U (3 x 3), H, DB (6 x 3 x 3) are scratch; dG is
-    symmetric in (i, m) because G is."""
-    active = 0
+    Holzapfel-Ogden) are skipped.  Each DB_p is added at once to the 9 contiguous (k, L)
+    entries of every (i, m), which the compiler vectorises: a third less time per point
+    than summing over p innermost (scaling/README.md, "Session 8").  M, U, DB (3 x 3) are
+    scratch; dG is symmetric in (i, m) because G is."""
+    for i in range(3):
+        for m in range(i, 3):
+            for kc in range(3):
+                for L in range(3):
+                    dG[i, m, kc, L] = 0.0
     for p in range(6):
         nz = False
         for q in range(6):
@@ -218,27 +224,25 @@ def kirchhoff_tangent(W, E, FS, d2psi, M, U, H, DB, dG):
                 U[j, L] = M[j, 0] * E[0, L] + M[j, 1] * E[1, L] + M[j, 2] * E[2, L]
         for kc in range(3):
             for L in range(3):
-                DB[active, kc, L] = 4.0 * (W[0, kc] * U[0, L] + W[1, kc] * U[1, L]
-                                           + W[2, kc] * U[2, L])
-        i = PAIRS[p, 0]
-        j = PAIRS[p, 1]
-        for r in range(3):
-            for t in range(3):
-                H[active, r, t] = 0.5 * (W[i, r] * W[j, t] + W[j, r] * W[i, t])
-        active += 1
+                DB[kc, L] = 4.0 * (W[0, kc] * U[0, L] + W[1, kc] * U[1, L]
+                                   + W[2, kc] * U[2, L])
+        a = PAIRS[p, 0]
+        b = PAIRS[p, 1]
+        for i in range(3):
+            for m in range(i, 3):
+                h = 0.5 * (W[a, i] * W[b, m] + W[b, i] * W[a, m])  # (H_p)_im
+                for kc in range(3):
+                    for L in range(3):
+                        dG[i, m, kc, L] += h * DB[kc, L]
     for i in range(3):
         for m in range(i, 3):
-            for kc in range(3):
-                for L in range(3):
-                    v = 0.0
-                    for p in range(active):
-                        v += H[p, i, m] * DB[p, kc, L]
-                    if i == kc:
-                        v += FS[m, L]
-                    if m == kc:
-                        v += FS[i, L]
-                    dG[i, m, kc, L] = v
-                    dG[m, i, kc, L] = v
+            for L in range(3):
+                dG[i, m, i, L] += FS[m, L]
+                dG[i, m, m, L] += FS[i, L]
+            if m != i:
+                for kc in range(3):
+                    for L in range(3):
+                        dG[m, i, kc, L] = dG[i, m, kc, L]
 
 
 @numba.njit(cache=True, inline="always")
@@ -306,7 +310,7 @@ from plexem.physics.hyperelasticity import (A_FRAME, A_XI, K_ACTIVE_STRESS, K_MA
                                             scaled_frame, scratch_view)
 
 # Layout of the work array: frame 0, E 9, W 18, T 27, FS 36, P 45, g 54, c 57, dpsi 63,
-# d2psi 69 (6 x 6), cof 105, M 114, U 123, H 132 (6 x 3 x 3), DB 186 (6 x 3 x 3); 240 used.
+# d2psi 69 (6 x 6), cof 105, M 114, U 123, DB 132; 141 used.
 
 
 @numba.njit(cache=True, inline="always")
@@ -352,8 +356,7 @@ def stress_jacobian(F, a, x, k, G, dG, work):
     d2psi = scratch_view(work, 69, (6, 6))
     kirchhoff_tangent(scratch_view(work, 18, (3, 3)), scratch_view(work, 9, (3, 3)),
                       scratch_view(work, 36, (3, 3)), d2psi, scratch_view(work, 114, (3, 3)),
-                      scratch_view(work, 123, (3, 3)), scratch_view(work, 132, (6, 3, 3)),
-                      scratch_view(work, 186, (6, 3, 3)), dG)
+                      scratch_view(work, 123, (3, 3)), scratch_view(work, 132, (3, 3)), dG)
     if ta != 0.0:
         add_active_tangent(F, frame[0], ta, dG)
     if k[K_P_REF] != 0.0:
