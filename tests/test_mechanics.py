@@ -415,6 +415,34 @@ def test_ring_mms_load_steps_follow_the_manufactured_amplitude():
             linear.solve()
 
 
+def test_ring_mms_keeps_the_converged_levels_when_a_finer_one_fails(tmp_path, monkeypatch):
+    """A level whose Newton fails (the paper's Holzapfel-Ogden case failed at 38,912 cells)
+    leaves summary.json with the converged levels, their errors and the failure, and the
+    run fails naming the level and the file."""
+    from plexem.experiments import mms_ring
+
+    real = mms_ring.solve_level
+
+    def fail_after_two(mesh, material, amplitude=1.0):
+        if mesh.num_global_cells > 640:
+            raise SolverDivergedError("mech_: a diverged Newton (test)")
+        return real(mesh, material, amplitude)
+
+    monkeypatch.setattr(mms_ring, "solve_level", fail_after_two)
+    opts = dict(mesh_type="ring", mesh_size=0.125, mms_refinements=4,
+                mech_material="neo_hookean", mech_snes_linesearch_type="basic")
+    with petsc_options(**opts):
+        with pytest.raises(SolverDivergedError, match=r"level 2 \(4864 cells\).*2 converged"):
+            mms_ring.run(str(tmp_path), MPI.COMM_WORLD)
+    import json
+    s = json.loads((tmp_path / "summary.json").read_text())
+    assert s["complete"] is False and s["cells"] == [80, 640]
+    assert s["failed_level"]["level"] == 2 and "test" in s["failed_level"]["error"]
+    assert len(s["error_u_h1"]) == 2 and s["error_u_h1"][1] < s["error_u_h1"][0]
+    assert len(s["successive_rates_u_h1"]) == 1
+    assert (tmp_path / "mms_ring.xdmf").exists() and (tmp_path / "mms_ring_errors.png").exists()
+
+
 def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     """run/mech.opts (FGMRES, Schur fieldsplit, GAMG with the rigid-body near-null space on
     the displacement) gives the MUMPS solution of the active cube to 1e-7."""

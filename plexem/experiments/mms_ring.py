@@ -46,6 +46,7 @@ from plexem.mesh.core import stratum
 from plexem.mesh.options import mesh_from_options
 from plexem.physics import mechanics_mms as mms
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
+from plexem.solvers.nonlinear import SolverDivergedError
 
 ENTRIES = ["load_residual", "error_stress_cell", "error_stress_point", "error_pressure",
            "error_displacement_h1"]
@@ -131,53 +132,84 @@ def errors(ms, kernels, consts):
     return float(np.sqrt(e_pi)), float(np.sqrt(e_p)), float(np.sqrt(e_u))
 
 
+BOUNDARY_CONDITIONS = ("u.n = u_exact.n on inner/outer (exact, nodal change of basis), exact "
+                       "traction on top/bottom and exact tangential traction on inner/outer "
+                       "(in the load vector), u = u_exact on the outer faces within 20 "
+                       "degrees of +x (fixes the rigid translation along y and rotation "
+                       "about y)")
+
+
+def _summary(material, formulation, amplitude, comm, levels, failure):
+    """summary.json of the converged ``levels`` (dicts of h, cells, dofs, errors, Newton),
+    with the rates once there are two; ``failure`` describes a level that did not
+    converge (None: every level did)."""
+    col = {key: [lev[key] for lev in levels]
+           for key in ("h", "cells", "dofs", "error_pi_l2", "error_p_l2", "error_u_h1",
+                       "newton_its")}
+    out = {"experiment": "mms_ring", "material": material, "formulation": formulation,
+           "amplitude": amplitude, "ranks": comm.size, **col,
+           "newton_its_mean": float(np.mean(col["newton_its"])) if levels else None,
+           "complete": failure is None, "failed_level": failure,
+           "boundary_conditions": BOUNDARY_CONDITIONS}
+    for key in ("pi_l2", "p_l2", "u_h1"):
+        err = col[f"error_{key}"]
+        two = len(levels) >= 2
+        out[f"rate_{key}"] = convergence_rate(col["h"], err) if two else None
+        out[f"successive_rates_{key}"] = successive_rates(col["h"], err) if two else []
+    return out
+
+
 def run(output_dir, comm):
+    """All levels; summary.json is rewritten after each converged level, so a level that
+    fails (Newton, after its step cuts) leaves the converged ones, their rates and the
+    failure on disk before the error is raised."""
     nref = options.get_int("mms_refinements", 4, minimum=2)
     amplitude = options.get_real("mms_amplitude", 1.0, positive=True)
     material = options.get_string("mech_material", "holzapfel_ogden")
-    h, epi, ep, eu, its, dofs, cells = [], [], [], [], [], [], []
+    levels = []
     formulation = None
+    last = None  # the solver of the finest converged level
     for k in range(nref):
         mesh = mesh_from_options(refinement=k)
-        ms, kernels, consts, n = solve_level(mesh, material, amplitude)
+        try:
+            ms, kernels, consts, n = solve_level(mesh, material, amplitude)
+        except SolverDivergedError as err:
+            failure = {"level": k, "cells": mesh.num_global_cells, "error": str(err)}
+            summary = _summary(material, formulation, amplitude, comm, levels, failure)
+            write_summary(output_dir, summary, comm)
+            if last is not None:
+                _write_fields(output_dir, last)
+            if comm.rank == 0 and len(levels) >= 2:
+                _plot(output_dir, summary)
+            raise SolverDivergedError(
+                f"mms_ring: level {k} ({mesh.num_global_cells} cells) did not converge; "
+                f"{output_dir}/summary.json holds the {len(levels)} converged levels: "
+                f"{err}") from None
         formulation = ms.formulation
         e = errors(ms, kernels, consts)
-        h.append(mesh.cell_diameter())
-        epi.append(e[0])
-        ep.append(e[1])
-        eu.append(e[2])
-        its.append(n / max(1, len(ms.newton_iterations)))
-        dofs.append(ms.solution.getSize())
-        cells.append(mesh.num_global_cells)
+        levels.append({"h": mesh.cell_diameter(), "cells": mesh.num_global_cells,
+                       "dofs": ms.solution.getSize(), "error_pi_l2": e[0], "error_p_l2": e[1],
+                       "error_u_h1": e[2],
+                       "newton_its": n / max(1, len(ms.newton_iterations))})
+        last = ms
         if comm.rank == 0:
-            print(f"[mms_ring] level {k}: h = {h[-1]:.4g}, cells {cells[-1]}, dofs {dofs[-1]}, "
-                  f"Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, |u|_H1 {e[2]:.3e}", flush=True)
-    summary = {
-        "experiment": "mms_ring", "material": material, "formulation": formulation,
-        "amplitude": amplitude,
-        "ranks": comm.size, "h": h, "cells": cells, "dofs": dofs,
-        "error_pi_l2": epi, "error_p_l2": ep, "error_u_h1": eu,
-        "rate_pi_l2": convergence_rate(h, epi), "rate_p_l2": convergence_rate(h, ep),
-        "rate_u_h1": convergence_rate(h, eu),
-        "successive_rates_pi_l2": successive_rates(h, epi),
-        "successive_rates_p_l2": successive_rates(h, ep),
-        "successive_rates_u_h1": successive_rates(h, eu), "newton_its_mean": float(np.mean(its)),
-        "newton_its": its,
-        "boundary_conditions": "u.n = u_exact.n on inner/outer (exact, nodal change of "
-                               "basis), exact traction on top/bottom and exact tangential "
-                               "traction on inner/outer (in the load vector), u = u_exact on "
-                               "the outer faces within 20 degrees of +x (fixes the rigid "
-                               "translation along y and rotation about y)",
-    }
+            lev = levels[-1]
+            print(f"[mms_ring] level {k}: h = {lev['h']:.4g}, cells {lev['cells']}, dofs "
+                  f"{lev['dofs']}, Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, "
+                  f"|u|_H1 {e[2]:.3e}", flush=True)
+        if k < nref - 1:  # nothing computed is lost if a finer level fails
+            write_summary(output_dir,
+                          _summary(material, formulation, amplitude, comm, levels, None), comm)
+    summary = _summary(material, formulation, amplitude, comm, levels, None)
     write_summary(output_dir, summary, comm)
-    _write_fields(output_dir, ms)
+    _write_fields(output_dir, last)
     if comm.rank == 0:
         _plot(output_dir, summary)
         print(f"[mms_ring] rates: Pi {summary['rate_pi_l2']:.2f}, p {summary['rate_p_l2']:.2f}, "
               f"u {summary['rate_u_h1']:.2f}; mean Newton {summary['newton_its_mean']:.1f}")
-        last = {k: summary[f"successive_rates_{k}"][-1] for k in ("pi_l2", "p_l2", "u_h1")}
-        print(f"[mms_ring] rates between the two finest levels: Pi {last['pi_l2']:.2f}, "
-              f"p {last['p_l2']:.2f}, u {last['u_h1']:.2f}")
+        fine = {k: summary[f"successive_rates_{k}"][-1] for k in ("pi_l2", "p_l2", "u_h1")}
+        print(f"[mms_ring] rates between the two finest levels: Pi {fine['pi_l2']:.2f}, "
+              f"p {fine['p_l2']:.2f}, u {fine['u_h1']:.2f}")
     return summary
 
 
