@@ -2,6 +2,8 @@
 rest state, objectivity, patch test, Taylor tests, active contraction, 1 vs 2 ranks; u.n = g
 on curved faces (the nodal change of basis of plexem.fem.frames); the ring MMS."""
 
+import json
+
 import numba
 import numpy as np
 import pytest
@@ -376,7 +378,6 @@ def _solve_active_cube(opts):
     return ms
 
 
-@pytest.mark.parallel
 def test_ring_mms_load_steps_follow_the_manufactured_amplitude():
     """The ring MMS at the paper's amplitude with Holzapfel-Ogden (80 cells): the load steps
     solve the manufactured problems of amplitudes lam (MechanicsSolver.set_load_path) and
@@ -434,7 +435,6 @@ def test_ring_mms_keeps_the_converged_levels_when_a_finer_one_fails(tmp_path, mo
     with petsc_options(**opts):
         with pytest.raises(SolverDivergedError, match=r"level 2 \(4864 cells\).*2 converged"):
             mms_ring.run(str(tmp_path), MPI.COMM_WORLD)
-    import json
     s = json.loads((tmp_path / "summary.json").read_text())
     assert s["complete"] is False and s["cells"] == [80, 640]
     assert s["failed_level"]["level"] == 2 and "test" in s["failed_level"]["error"]
@@ -443,6 +443,7 @@ def test_ring_mms_keeps_the_converged_levels_when_a_finer_one_fails(tmp_path, mo
     assert (tmp_path / "mms_ring.xdmf").exists() and (tmp_path / "mms_ring_errors.png").exists()
 
 
+@pytest.mark.parallel
 def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     """run/mech.opts (FGMRES, Schur fieldsplit, GAMG with the rigid-body near-null space on
     the displacement) gives the MUMPS solution of the active cube to 1e-7."""
