@@ -177,10 +177,7 @@ def run(output_dir, comm):
             failure = {"level": k, "cells": mesh.num_global_cells, "error": str(err)}
             summary = _summary(material, formulation, amplitude, comm, levels, failure)
             write_summary(output_dir, summary, comm)
-            if last is not None:
-                _write_fields(output_dir, last)
-            if comm.rank == 0 and len(levels) >= 2:
-                _plot(output_dir, summary)
+            _write_finest(output_dir, comm, summary, last)
             raise SolverDivergedError(
                 f"mms_ring: level {k} ({mesh.num_global_cells} cells) did not converge; "
                 f"{output_dir}/summary.json holds the {len(levels)} converged levels: "
@@ -197,20 +194,26 @@ def run(output_dir, comm):
             print(f"[mms_ring] level {k}: h = {lev['h']:.4g}, cells {lev['cells']}, dofs "
                   f"{lev['dofs']}, Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, "
                   f"|u|_H1 {e[2]:.3e}", flush=True)
-        if k < nref - 1:  # nothing computed is lost if a finer level fails
-            write_summary(output_dir,
-                          _summary(material, formulation, amplitude, comm, levels, None), comm)
-    summary = _summary(material, formulation, amplitude, comm, levels, None)
-    write_summary(output_dir, summary, comm)
-    _write_fields(output_dir, last)
+        # After every level: nothing computed is lost if a finer one fails.
+        summary = _summary(material, formulation, amplitude, comm, levels, None)
+        write_summary(output_dir, summary, comm)
+    _write_finest(output_dir, comm, summary, last)
     if comm.rank == 0:
-        _plot(output_dir, summary)
         print(f"[mms_ring] rates: Pi {summary['rate_pi_l2']:.2f}, p {summary['rate_p_l2']:.2f}, "
               f"u {summary['rate_u_h1']:.2f}; mean Newton {summary['newton_its_mean']:.1f}")
         fine = {k: summary[f"successive_rates_{k}"][-1] for k in ("pi_l2", "p_l2", "u_h1")}
         print(f"[mms_ring] rates between the two finest levels: Pi {fine['pi_l2']:.2f}, "
               f"p {fine['p_l2']:.2f}, u {fine['u_h1']:.2f}")
     return summary
+
+
+def _write_finest(output_dir, comm, summary, ms):
+    """The fields of the finest converged level (solver ``ms``, None if none) and, with two
+    levels or more, the error plot."""
+    if ms is not None:
+        _write_fields(output_dir, ms)
+    if comm.rank == 0 and len(summary["h"]) >= 2:
+        _plot(output_dir, summary)
 
 
 def _write_fields(output_dir, ms):
