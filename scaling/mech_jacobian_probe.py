@@ -44,7 +44,7 @@ else:
     ms = MechanicsSolver(mesh, fibres, bcs)
     ms.set_activation(np.full(mesh.num_vertices, -0.1))
 ms.solve()
-form = ms.form if hasattr(ms, "form") else ms._form
+form = ms.form
 u = ms.solution
 mat = ms.matrix
 
@@ -64,16 +64,7 @@ print(
 )
 print(
     "residual min/median ms:",
-    [
-        round(x * 1e3, 1)
-        for x in best(
-            lambda: (
-                form.assemble_residual(u, ms.residual_vec)
-                if hasattr(form, "assemble_residual")
-                else None
-            )
-        )
-    ],
+    [round(x * 1e3, 1) for x in best(lambda: form.assemble_residual(u, ms.residual_vec))],
 )
 kern = ms.stress_jacobian
 kres = ms.stress_residual
