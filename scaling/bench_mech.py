@@ -17,8 +17,9 @@ the Krylov growth factor between successive sizes is reported as
 ``ksp_growth_per_halving`` (ratio of ksp_per_newton, scaled to a halving of h).
 The second anchor, the community cantilever of run/beam.opts (10 x 1 x 1 mm, Guccione,
 clamped at x = 0, follower pressure 0.004 kPa on z = 0), is solved with the same solver
-options on a ``-beam_faces`` grid (default 110 x 11 x 11 hexahedra, 61,263 dofs, beside
-fenics-pulse's 64,000; 0 skips it) and reported under ``beam``.
+options on a ``-beam_faces`` grid (default 110 x 11 x 11 hexahedra, 60,830 unknowns once
+the clamped face's are removed, beside fenics-pulse's 64,000 dofs; 0 skips it) and
+reported under ``beam``.
 Writes DIR/bench.json and prints a table.  A benchmark, not a test.  Since this shared
 machine's speed moves by up to 2x over hours, bench.json also records the dense speed
 before and after the runs (``dgemm_gflops_before_after``, a 1000 x 1000 matrix product on

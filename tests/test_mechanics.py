@@ -340,11 +340,12 @@ def test_inverting_load_cuts_steps_then_fails_clearly():
 
 def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
     """The paper's first test (run/mms_ring.opts: u.n = u_exact.n on the curved faces by the
-    rotated basis, the exact traction elsewhere in the load vector, u = u_exact on a key)
-    with a neo-Hookean law, 3 levels (80, 640, 4864 cells): rate 1 for Pi, p in L2 and u
-    in H1 (measured: Pi 1.02, p 1.18, u 1.03; errors 2.9e-2, 4.1e-3, 1.7e-2 on 80 cells).
-    With the paper's Holzapfel-Ogden parameters the exact stress reaches 2e8 kPa and these
-    levels are pre-asymptotic (test_holzapfel_ogden_exact_stress_is_unresolved)."""
+    rotated basis, the exact traction elsewhere in the load vector, u = u_exact on a key,
+    the paper's unstructured hexahedral meshes) with a neo-Hookean law, 3 levels (144,
+    1048, 6592 cells): rate 1 for Pi, p in L2 and u in H1 (measured: Pi 0.99, p 0.93, u
+    1.02; 4 levels: 1.05, 0.99, 1.07).  With the paper's Holzapfel-Ogden parameters the
+    exact stress reaches 2e8 kPa and these levels are pre-asymptotic
+    (test_holzapfel_ogden_exact_stress_is_unresolved)."""
     from helpers import run_plexem, summary
 
     out = tmp_path / "mms"
@@ -352,10 +353,9 @@ def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
                        "-mms_refinements", "3", "-mech_material", "neo_hookean"])
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
     s = summary(out)
-    assert len(s["h"]) == 3
-    assert abs(s["rate_u_h1"] - 1) < 0.1, s
-    assert abs(s["rate_pi_l2"] - 1) < 0.1, s
-    assert s["rate_p_l2"] > 0.9, s  # 1.18: slightly faster on these meshes
+    assert len(s["h"]) == 3 and s["cells"][0] == 144  # the unstructured layout
+    for key in ("pi_l2", "p_l2", "u_h1"):
+        assert abs(s[f"rate_{key}"] - 1) < 0.1, (key, s)
     # The successive rates are the slopes between levels; the fit lies within their range.
     for key in ("pi_l2", "p_l2", "u_h1"):
         pairs = s[f"successive_rates_{key}"]

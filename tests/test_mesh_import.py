@@ -19,7 +19,8 @@ from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
 from plexem.mesh.build import face_centroids
 from plexem.mesh.core import MeshError, stratum
 from plexem.mesh.importer import read_mesh
-from plexem.mesh.ring import RING_FACE_NAMES, create_ring, ring_divisions
+from plexem.mesh.quality import quality_report
+from plexem.mesh.ring import RING_FACE_NAMES, RING_LAYOUTS, create_ring, ring_divisions
 
 COMM = MPI.COMM_WORLD
 HEIGHT, R_IN, R_OUT = 0.25, 0.25, 0.5
@@ -43,9 +44,9 @@ def write_on_rank0(mesh, path, **kwargs):
     COMM.Barrier()
 
 
-@pytest.fixture(scope="module")
-def ring():
-    return create_ring(0.0625)
+@pytest.fixture(scope="module", params=RING_LAYOUTS)
+def ring(request):
+    return create_ring(0.0625, layout=request.param)
 
 
 def global_sum(x):
@@ -201,9 +202,51 @@ def test_ring_volume_converges():
     errors = [abs(total_volume(create_ring(size)) - exact) / exact
               for size in (0.125, 0.0625, 0.03125)]
     # Trilinear cells inscribe the circles: the error is second order in the cell size.
+    # (Not for the unstructured layout: with the same edge length h on both circles, the
+    # area an inscribed polygon loses, about pi h^2 / 6, is the same for the outer circle
+    # and the inner hole, so the volume errors cancel; its face areas are checked instead.)
     assert errors[0] > errors[1] > errors[2]
     assert errors[1] / errors[2] > 3.0
     assert errors[2] < 2e-3
+
+
+def _valences(mesh):
+    """Global counts of the cells around each vertex of the bottom face y = 0 (a polar grid
+    has 4 at every vertex off the curved edges)."""
+    x = mesh.coordinates
+    bottom = np.abs(x[mesh.cell_vertices][:, :, 1]) < 1e-12
+    ids = mesh.cell_vertices[bottom]
+    r = np.hypot(x[ids, 0], x[ids, 2])
+    interior = (r > R_IN + 1e-9) & (r < R_OUT - 1e-9)
+    key = np.round(x[ids[interior]][:, [0, 2]], 9)
+    _, counts = np.unique(key, axis=0, return_counts=True)
+    return counts
+
+
+def test_unstructured_ring_is_unstructured_and_keeps_its_quality():
+    """The paper's "unstructured hexahedral meshes" (section 4.1): every size an independent
+    gmsh mesh of hexahedra whose cross-section has irregular vertex valences, about 6-8
+    times more cells per halving, and no quality lost with refinement (measured smallest
+    scaled Jacobian 0.76, 0.72, 0.71)."""
+    counts, worst = [], []
+    for size in (0.125, 0.0625, 0.03125):
+        mesh = create_ring(size, layout="unstructured")
+        q = quality_report(mesh)
+        counts.append(mesh.num_global_cells)
+        worst.append(q["scaled_jacobian_min"])
+        valence = _valences(mesh)
+        assert set(valence) - {4}, f"size {size}: every interior vertex has valence 4"
+        assert valence.min() >= 3, (size, np.unique(valence))
+    assert min(worst) > 0.6, worst
+    ratios = np.array(counts[1:]) / counts[:-1]
+    assert np.all((ratios > 5.5) & (ratios < 9)), counts
+    # The transfinite layout is the polar grid: valence 4 everywhere inside.
+    assert set(_valences(create_ring(0.0625))) == {4}
+
+
+def test_unknown_ring_layout_is_refused():
+    with pytest.raises(MeshError, match="layout must be one of transfinite, unstructured"):
+        create_ring(0.125, layout="polar")
 
 
 @pytest.mark.parallel

@@ -16,11 +16,11 @@ discrete solution stayed a rotation of about 0.1 rad away, |u - u_h|_H1 = 0.10, 
 0.098, also when Newton starts from the interpolant, whose residual is 5e-4), so u = u_exact
 is prescribed on a key, the outer faces within 20 degrees of the +x axis (label ``key``;
 the same region on every level), and u.n = u_exact.n on the rest of the curved faces.
-Refined
--mms_refinements times from -mesh_size; errors of Pi and p in L2 and of u in H1 (3^3 Gauss
-points), least-squares rates and the rates between successive levels, mean Newton
-iterations, a PNG of error against dofs (the paper's Figure 2, right) and the finest fields
-in mms_ring.xdmf.
+The -mms_refinements levels halve -mesh_size (run/mms_ring.opts: independent unstructured
+meshes as in the paper, -mesh_ring_layout; plexem.mesh.ring); errors of Pi and p in L2 and
+of u in H1 (3^3 Gauss points), least-squares rates and the rates between successive
+levels, mean Newton iterations, a PNG of error against dofs (the paper's Figure 2, right)
+and the finest fields in mms_ring.xdmf.
 
 -mms_amplitude s (default 1, the paper's) scales the manufactured displacement.  At s = 1 the
 radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden parameters,

@@ -4,6 +4,9 @@
   -mesh_box_faces nx,ny,nz          cells of the box (default 8,8,8)
   -mesh_box_lower x,y,z / -mesh_box_upper x,y,z  corners (default unit cube)
   -mesh_size h                      target edge length of the ring (default 0.0625 cm)
+  -mesh_ring_layout transfinite|unstructured  the ring's quadrilaterals in the xz plane: a
+                                    polar grid (default) or gmsh's unstructured ones
+                                    (plexem.mesh.ring)
   -mesh_file path                   a .msh or any hexahedral mesh meshio reads
   -mesh_type ellipsoid              a truncated prolate ellipsoidal shell (plexem.mesh.ellipsoid):
     -ellipsoid_preset paper|benchmark  the paper's ventricle (default) or the benchmark's
@@ -35,10 +38,12 @@ def mesh_from_options(refinement=0, prefix="mesh_", default_type="box"):
         upper = options.get_real_list(prefix + "box_upper", [1.0, 1.0, 1.0], length=3)
         return create_box([f * scale for f in faces], lower, upper)
     if kind == "ring":
-        from plexem.mesh.ring import create_ring
+        from plexem.mesh.ring import RING_LAYOUTS, create_ring
 
         size = options.get_real(prefix + "size", 0.0625, positive=True)
-        return create_ring(size=size / scale)
+        layout = options.get_string(prefix + "ring_layout", "transfinite",
+                                    choices=RING_LAYOUTS)
+        return create_ring(size=size / scale, layout=layout)
     if kind == "ellipsoid":
         from plexem.mesh.ellipsoid import create_ellipsoid
 

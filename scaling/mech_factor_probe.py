@@ -1,0 +1,137 @@
+"""Cheaper factorisations of the mechanics Jacobian as GMRES preconditioners (a diagnostic,
+not a benchmark of record; scaling/README.md, "Session 9", has its figures):
+
+    python scaling/mech_factor_probe.py beam|cube [-shifts 1e3,1e4,1e6] [-blr 1e-4,1e-3]
+
+Solves the cantilever of bench_mech.py (110 x 11 x 11) or the 16^3 active cube, assembles
+the Jacobian J at the converged state and solves J x = b (b random) with GMRES (restart 30)
+to 1e-8, preconditioned by MUMPS factorisations of
+
+- J (LU), and with block low-rank compression (``-blr``: CNTL(7) values, ICNTL(35) = 2);
+- sym(J) - |K|/s on the pressure diagonal (``-shifts``: the values of s, in kPa), by LDL^T:
+  a quasi-definite matrix when the displacement block is positive definite, whose
+  symmetric factorisation needs no delayed pivots.
+
+Printed per preconditioner: set-up seconds, MUMPS' flop estimate (RINFOG(3)), entries in
+the factors (INFOG(29)), delayed pivots (INFOG(13)), GMRES iterations to 1e-4 and 1e-8,
+seconds per iteration.
+"""
+
+import sys
+import time
+
+import numpy as np
+
+from plexem.petsc import init
+
+PETSc = init(sys.argv)
+
+from plexem import options  # noqa: E402
+from plexem.mesh.build import create_box  # noqa: E402
+from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver  # noqa: E402
+
+
+def converged_solver(which):
+    """The bench's cantilever or 16^3 active cube, solved (MechanicsSolver)."""
+    frame = np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1]
+    if which == "beam":
+        mesh = create_box((110, 11, 11), (0, 0, 0), (10, 1, 1))
+        bcs = [BoundaryCondition("dirichlet", "xmin"),
+               BoundaryCondition("pressure", "zmin", 0.004)]
+        ms = MechanicsSolver(mesh, np.tile(frame, (mesh.num_cells, 1)), bcs,
+                             material="guccione", active="none",
+                             material_values={"C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0})
+    else:
+        mesh = create_box((16, 16, 16), (0, 0, 0), (1, 1, 1))
+        bcs = [BoundaryCondition("normal", lab) for lab in ("xmin", "ymin", "zmin")]
+        ms = MechanicsSolver(mesh, np.tile(frame, (mesh.num_cells, 1)), bcs)
+        ms.set_activation(np.full(mesh.num_vertices, -0.1))
+    ms.solve()
+    return ms
+
+
+def pressure_volumes(ms):
+    """A global Vec: the cell volume at each pressure dof, 0 elsewhere."""
+    s = ms.space
+    lvec = s.create_local_vec()
+    gvec = s.create_global_vec()
+    lvec.zeroEntries()
+    lvec.getArray()[s.field_offsets(1)] = ms.form.geometry.wdet.sum(axis=1)
+    s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
+    return gvec
+
+
+def solve(jac, pmat, factor, rhs, label, mumps):
+    """GMRES on jac preconditioned by MUMPS' ``factor`` of pmat under the MUMPS options
+    ``mumps`` (name -> value, without -mat_mumps_); prints the statistics."""
+    opts = PETSc.Options()
+    for key, val in mumps.items():
+        opts.setValue(f"-mat_mumps_{key}", val)
+    ksp = PETSc.KSP().create()
+    ksp.setOperators(jac, pmat)
+    ksp.setType("gmres")
+    ksp.setTolerances(rtol=1e-8, max_it=200)
+    pc = ksp.getPC()
+    pc.setType(factor)
+    pc.setFactorSolverType("mumps")
+    ksp.setFromOptions()
+    t = time.perf_counter()
+    pc.setUp()
+    setup = time.perf_counter() - t
+    f = pc.getFactorMatrix()
+    norms = []
+    ksp.setMonitor(lambda k, it, r: norms.append(r))
+    x = rhs.duplicate()
+    t = time.perf_counter()
+    ksp.solve(rhs, x)
+    seconds = time.perf_counter() - t
+    for key in mumps:
+        opts.delValue(f"-mat_mumps_{key}")
+
+    def its(tol):
+        return next((i for i, r in enumerate(norms) if r < tol * norms[0]), None)
+
+    PETSc.Sys.Print(f"{label}: set-up {setup:.3f} s, {f.getMumpsRinfog(3):.3g} flops, "
+                    f"{f.getMumpsInfog(29)} entries, {f.getMumpsInfog(13)} delayed pivots, "
+                    f"GMRES {its(1e-4)} / {its(1e-8)} iterations to 1e-4 / 1e-8, "
+                    f"{seconds / max(len(norms), 1):.4f} s per iteration")
+    ksp.destroy()
+
+
+def main():
+    which = sys.argv[1] if len(sys.argv) > 1 and not sys.argv[1].startswith("-") else "beam"
+    if which not in ("beam", "cube"):
+        raise SystemExit(f"mech_factor_probe.py: beam or cube expected, got {which}")
+    if PETSc.COMM_WORLD.getSize() != 1:
+        raise SystemExit("mech_factor_probe.py runs on one rank")
+    shifts = options.get_real_list("shifts", [1e3, 1e4, 1e6])
+    blr = options.get_real_list("blr", [])
+    ms = converged_solver(which)
+    jac = ms.matrix
+    ms.form.assemble_jacobian(ms.solution, jac)
+    rhs = jac.createVecLeft()
+    rhs.getArray()[:] = np.random.default_rng(0).standard_normal(rhs.getLocalSize())
+    solve(jac, jac, "lu", rhs, "LU of J", {})
+    for tol in blr:
+        solve(jac, jac, "lu", rhs, f"BLR LU of J, CNTL(7) {tol:g}",
+              {"icntl_35": 2, "cntl_7": tol})
+    transpose = jac.copy()
+    transpose.transpose()
+    sym = jac.copy()
+    sym.axpy(1.0, transpose)
+    sym.scale(0.5)
+    transpose.axpy(-1.0, jac)
+    frob = PETSc.NormType.FROBENIUS
+    PETSc.Sys.Print(f"|J^T - J|_F / |J|_F = {transpose.norm(frob) / jac.norm(frob):.3g}")
+    volumes = pressure_volumes(ms)
+    for s in shifts:
+        pmat = sym.copy()
+        diag = pmat.getDiagonal()
+        diag.axpy(-1.0 / s, volumes)
+        pmat.setDiagonal(diag)
+        pmat.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        solve(jac, pmat, "cholesky", rhs, f"LDL^T of sym(J) - |K|/{s:g} on the pressure", {})
+
+
+if __name__ == "__main__":
+    main()
