@@ -443,6 +443,61 @@ def test_ring_mms_keeps_the_converged_levels_when_a_finer_one_fails(tmp_path, mo
     assert (tmp_path / "mms_ring.xdmf").exists() and (tmp_path / "mms_ring_errors.png").exists()
 
 
+def _constrained_hessian_negatives(ms):
+    """Negative eigenvalues of the energy's Hessian on the incompressibility constraint,
+    Z^T A Z with Z a basis of the kernel of C^T, from the dense Jacobian [A C; C^T 0]
+    (serial; numpy)."""
+    jac = ms.space.create_matrix()
+    ms.form.assemble_jacobian(ms.solution, jac)
+    dense = jac.convert("dense").getDenseArray().copy()
+    comp = ms._owned_field_marks()
+    u, p = comp < 3, comp == 3
+    a, c = dense[np.ix_(u, u)], dense[np.ix_(u, p)]
+    _, sv, vt = np.linalg.svd(c.T)
+    assert sv.min() > 1e-10 * sv.max()  # C of full rank: Sylvester's count applies
+    z = vt[p.sum():].T
+    hessian = z.T @ a @ z
+    return int((np.linalg.eigvalsh(0.5 * (hessian + hessian.T)) < 0).sum())
+
+
+def test_unstable_directions_count_the_constrained_hessian_negatives():
+    """MechanicsSolver.unstable_directions (MUMPS' inertia of the saddle-point Jacobian
+    minus the pressure count) equals the number of negative eigenvalues of the energy's
+    Hessian on the constraint, computed densely.  On the 80-cell ring MMS, neo-Hookean at
+    the paper's amplitude is stable; Holzapfel-Ogden at amplitude 0.5 is a saddle with one
+    unstable direction (measured; at 0.1 and 0.25 none), i.e. the paper's manufactured
+    state is not a minimum of the energy there; a follower pressure is refused."""
+    from plexem.experiments.mms_ring import solve_level
+
+    mesh = _ring()
+    opts = dict(mech_load_steps=2, mech_snes_linf_rtol=1e-12)
+    found = {}
+    for material, amplitude in (("neo_hookean", 1.0), ("holzapfel_ogden", 0.25),
+                                ("holzapfel_ogden", 0.5)):
+        with petsc_options(**opts):
+            ms, _, _, _ = solve_level(mesh, material, amplitude)
+        found[material, amplitude] = ms.unstable_directions()
+        assert found[material, amplitude] == _constrained_hessian_negatives(ms)
+    assert found == {("neo_hookean", 1.0): 0, ("holzapfel_ogden", 0.25): 0,
+                     ("holzapfel_ogden", 0.5): 1}, found
+    box = _box(2)
+    follower = MechanicsSolver(box, _fibres(box),
+                               _symmetry_bcs() + [BoundaryCondition("pressure", "xmax", 0.1)])
+    with pytest.raises(MechanicsError, match="unstable_directions needs a symmetric"):
+        follower.unstable_directions()
+
+
+@pytest.mark.parallel
+def test_unstable_directions_agree_on_one_and_two_ranks():
+    """The inertia count of the distributed MUMPS LDL^T is the serial one (the 80-cell ring,
+    Holzapfel-Ogden at amplitude 0.5: one unstable direction)."""
+    from plexem.experiments.mms_ring import solve_level
+
+    with petsc_options(mech_load_steps=2, mech_snes_linf_rtol=1e-12):
+        ms, _, _, _ = solve_level(_ring(), "holzapfel_ogden", 0.5)
+    assert ms.unstable_directions() == 1
+
+
 @pytest.mark.parallel
 def test_fieldsplit_gamg_solver_agrees_with_the_direct_one():
     """run/mech.opts (FGMRES, Schur fieldsplit, GAMG with the rigid-body near-null space on

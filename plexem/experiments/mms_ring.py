@@ -19,8 +19,9 @@ the same region on every level), and u.n = u_exact.n on the rest of the curved f
 The -mms_refinements levels halve -mesh_size (run/mms_ring.opts: independent unstructured
 meshes as in the paper, -mesh_ring_layout; plexem.mesh.ring); errors of Pi and p in L2 and
 of u in H1 (3^3 Gauss points), least-squares rates and the rates between successive
-levels, mean Newton iterations, a PNG of error against dofs (the paper's Figure 2, right)
-and the finest fields in mms_ring.xdmf.
+levels, mean Newton iterations, the unstable directions of each discrete equilibrium
+(MechanicsSolver.unstable_directions: 0 for a local minimum of the energy), a PNG of
+error against dofs (the paper's Figure 2, right) and the finest fields in mms_ring.xdmf.
 
 -mms_amplitude s (default 1, the paper's) scales the manufactured displacement.  At s = 1 the
 radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden parameters,
@@ -145,7 +146,7 @@ def _summary(material, formulation, amplitude, comm, levels, failure):
     converge (None: every level did)."""
     col = {key: [lev[key] for lev in levels]
            for key in ("h", "cells", "dofs", "error_pi_l2", "error_p_l2", "error_u_h1",
-                       "newton_its")}
+                       "newton_its", "unstable_directions")}
     out = {"experiment": "mms_ring", "material": material, "formulation": formulation,
            "amplitude": amplitude, "ranks": comm.size, **col,
            "newton_its_mean": float(np.mean(col["newton_its"])) if levels else None,
@@ -184,16 +185,20 @@ def run(output_dir, comm):
                 f"{err}") from None
         formulation = ms.formulation
         e = errors(ms, kernels, consts)
+        # Whether the discrete equilibrium is a local minimum of the energy (0) or a saddle
+        # (its unstable directions): a continuation may leave an unstable branch.
+        unstable = ms.unstable_directions() if ms.symmetric_jacobian else None
         levels.append({"h": mesh.cell_diameter(), "cells": mesh.num_global_cells,
                        "dofs": ms.solution.getSize(), "error_pi_l2": e[0], "error_p_l2": e[1],
                        "error_u_h1": e[2],
-                       "newton_its": n / max(1, len(ms.newton_iterations))})
+                       "newton_its": n / max(1, len(ms.newton_iterations)),
+                       "unstable_directions": unstable})
         last = ms
         if comm.rank == 0:
             lev = levels[-1]
             print(f"[mms_ring] level {k}: h = {lev['h']:.4g}, cells {lev['cells']}, dofs "
                   f"{lev['dofs']}, Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, "
-                  f"|u|_H1 {e[2]:.3e}", flush=True)
+                  f"|u|_H1 {e[2]:.3e}, unstable directions {unstable}", flush=True)
         # After every level: nothing computed is lost if a finer one fails.
         summary = _summary(material, formulation, amplitude, comm, levels, None)
         write_summary(output_dir, summary, comm)

@@ -617,6 +617,46 @@ class MechanicsSolver(NonlinearSolver):
             return False
         return carried + its < self.snes.getTolerances()[3]
 
+    # -- stability ------------------------------------------------------------------------
+    def unstable_directions(self):
+        """How many independent directions lower the energy of the current state on the
+        incompressibility constraint: 0 for a stable equilibrium (a local minimum), k > 0
+        for a saddle.
+
+        The Jacobian K = [A C; C^T 0] (two-field u-p, the mass rows negated so K is
+        symmetric) with C of full rank m = the number of pressure dofs has, by Sylvester's
+        law of inertia, m + k negative eigenvalues, k being the number of negative
+        eigenvalues of A on the kernel of C^T (the constrained Hessian of the energy).
+        MUMPS' LDL^T of K counts them (INFOG(12), on any number of ranks).  Needs a
+        symmetric Jacobian (``symmetric_jacobian``: two-field, conservative loads)."""
+        if not self.symmetric_jacobian:
+            raise MechanicsError(
+                f"{self.prefix}: unstable_directions needs a symmetric Jacobian (the "
+                f"two-field formulation without follower pressure or Robin springs); this "
+                f"one is {self.formulation}"
+                + (" with a follower pressure or Robin springs"
+                   if self.formulation == "two_field" else ""))
+        jac = self.space.create_matrix()  # (the solver's own keeps its factorisation)
+        self.form.assemble_jacobian(self.solution, jac)
+        jac.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        ksp = PETSc.KSP().create(comm=jac.comm)
+        try:
+            ksp.setOperators(jac)
+            ksp.setType("preonly")
+            pc = ksp.getPC()
+            pc.setType("cholesky")
+            pc.setFactorSolverType("mumps")
+            pc.setUp()
+            factor = pc.getFactorMatrix()
+            if factor.getMumpsInfog(28) > 0:  # null pivots: K singular, no inertia
+                raise MechanicsError(f"{self.prefix}: the Jacobian is singular at this "
+                                     f"state ({factor.getMumpsInfog(28)} null pivots)")
+            negative = factor.getMumpsInfog(12)
+        finally:
+            ksp.destroy()
+            jac.destroy()
+        return negative - self.is_pressure.getSize()
+
     # -- outputs --------------------------------------------------------------------------
     def local_solution(self):
         return self.form.local_solution(self.solution)
