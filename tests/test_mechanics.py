@@ -364,6 +364,8 @@ def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
         assert np.allclose(pairs, slopes, rtol=1e-12)
         assert min(pairs) - 1e-12 <= s[f"rate_{key}"] <= max(pairs) + 1e-12
     assert "u.n = u_exact.n" in s["boundary_conditions"]
+    assert s["unstable_directions"] == [0, 0, 0]
+    assert s["exact_ellipticity"]["volume_fraction_lost"] == 0.0
     assert (out / "mms_ring_errors.png").exists()
 
 
@@ -441,6 +443,29 @@ def test_ring_mms_keeps_the_converged_levels_when_a_finer_one_fails(tmp_path, mo
     assert len(s["error_u_h1"]) == 2 and s["error_u_h1"][1] < s["error_u_h1"][0]
     assert len(s["successive_rates_u_h1"]) == 1
     assert (tmp_path / "mms_ring.xdmf").exists() and (tmp_path / "mms_ring_errors.png").exists()
+
+
+def test_exact_ring_state_loses_strong_ellipticity_with_holzapfel_ogden():
+    """plexem.experiments.mms_ring.ellipticity_margins: for neo-Hookean the constrained
+    acoustic tensor's smallest eigenvalue is the shear modulus at any F (here mu = 1 kPa
+    at the paper's amplitude), which checks the difference tangent and the projection on
+    m orthogonal to F^-T N.  Holzapfel-Ogden's exact state is strongly elliptic at
+    amplitude 0.1 but not at the paper's amplitude 1 (measured on ring_sample's 5,616
+    points: lost on 8.7% of the ring, 3.1% at amplitude 0.5, none at 0.25 where the
+    smallest margin is 5e-4), so there the continuous problem itself is ill-posed."""
+    from plexem.experiments.mms_ring import ellipticity_margins, ring_sample
+    from plexem.physics import mechanics_mms as mms
+
+    mesh = _ring()
+    frames = mms.ring_frame(mesh.coordinates[mesh.cell_vertices].mean(axis=1))
+    points, weights = ring_sample(radial=9, around=24, layers=2)
+    neo = MechanicsSolver(mesh, frames, [], material="neo_hookean")
+    raw = ellipticity_margins(neo, 1.0, points, directions=100, normalise=False)
+    assert np.abs(raw - 1.0).max() < 1e-6, np.abs(raw - 1.0).max()
+    ho = MechanicsSolver(mesh, frames, [], material="holzapfel_ogden")
+    assert ellipticity_margins(ho, 0.1, points, directions=200).min() > 0
+    lost = ellipticity_margins(ho, 1.0, points, directions=200) < 0
+    assert 0.03 < weights[lost].sum() / weights.sum() < 0.2, weights[lost].sum() / weights.sum()
 
 
 def _constrained_hessian_negatives(ms):

@@ -20,8 +20,10 @@ The -mms_refinements levels halve -mesh_size (run/mms_ring.opts: independent uns
 meshes as in the paper, -mesh_ring_layout; plexem.mesh.ring); errors of Pi and p in L2 and
 of u in H1 (3^3 Gauss points), least-squares rates and the rates between successive
 levels, mean Newton iterations, the unstable directions of each discrete equilibrium
-(MechanicsSolver.unstable_directions: 0 for a local minimum of the energy), a PNG of
-error against dofs (the paper's Figure 2, right) and the finest fields in mms_ring.xdmf.
+(MechanicsSolver.unstable_directions: 0 for a local minimum of the energy), whether the
+exact state is strongly elliptic (``exact_ellipticity``: the smallest margin and the
+volume fraction where it is not), a PNG of error against dofs (the paper's Figure 2,
+right) and the finest fields in mms_ring.xdmf.
 
 -mms_amplitude s (default 1, the paper's) scales the manufactured displacement.  At s = 1 the
 radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden parameters,
@@ -45,6 +47,7 @@ from plexem.io.summary import write_summary
 from plexem.mesh.build import face_centroids, label_points
 from plexem.mesh.core import stratum
 from plexem.mesh.options import mesh_from_options
+from plexem.physics import hyperelasticity as he
 from plexem.physics import mechanics_mms as mms
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
 from plexem.solvers.nonlinear import SolverDivergedError
@@ -140,10 +143,10 @@ BOUNDARY_CONDITIONS = ("u.n = u_exact.n on inner/outer (exact, nodal change of b
                        "about y)")
 
 
-def _summary(material, formulation, amplitude, comm, levels, failure):
+def _summary(material, formulation, amplitude, comm, levels, failure, ellipticity=None):
     """summary.json of the converged ``levels`` (dicts of h, cells, dofs, errors, Newton),
     with the rates once there are two; ``failure`` describes a level that did not
-    converge (None: every level did)."""
+    converge (None: every level did); ``ellipticity``: exact_ellipticity's summary."""
     col = {key: [lev[key] for lev in levels]
            for key in ("h", "cells", "dofs", "error_pi_l2", "error_p_l2", "error_u_h1",
                        "newton_its", "unstable_directions")}
@@ -151,6 +154,7 @@ def _summary(material, formulation, amplitude, comm, levels, failure):
            "amplitude": amplitude, "ranks": comm.size, **col,
            "newton_its_mean": float(np.mean(col["newton_its"])) if levels else None,
            "complete": failure is None, "failed_level": failure,
+           "exact_ellipticity": ellipticity,
            "boundary_conditions": BOUNDARY_CONDITIONS}
     for key in ("pi_l2", "p_l2", "u_h1"):
         err = col[f"error_{key}"]
@@ -169,6 +173,7 @@ def run(output_dir, comm):
     material = options.get_string("mech_material", "holzapfel_ogden")
     levels = []
     formulation = None
+    ellipticity = None
     last = None  # the solver of the finest converged level
     for k in range(nref):
         mesh = mesh_from_options(refinement=k)
@@ -176,7 +181,8 @@ def run(output_dir, comm):
             ms, kernels, consts, n = solve_level(mesh, material, amplitude)
         except SolverDivergedError as err:
             failure = {"level": k, "cells": mesh.num_global_cells, "error": str(err)}
-            summary = _summary(material, formulation, amplitude, comm, levels, failure)
+            summary = _summary(material, formulation, amplitude, comm, levels, failure,
+                               ellipticity)
             write_summary(output_dir, summary, comm)
             _write_finest(output_dir, comm, summary, last)
             raise SolverDivergedError(
@@ -184,6 +190,15 @@ def run(output_dir, comm):
                 f"{output_dir}/summary.json holds the {len(levels)} converged levels: "
                 f"{err}") from None
         formulation = ms.formulation
+        if ellipticity is None:
+            # Whether the continuous problem is well posed at this amplitude (the law and
+            # the exact state only, so once per run).
+            ellipticity = exact_ellipticity(ms, amplitude)
+            if comm.rank == 0:
+                print(f"[mms_ring] exact state: smallest ellipticity margin "
+                      f"{ellipticity['min_margin']:.3g}, strong ellipticity lost on "
+                      f"{100 * ellipticity['volume_fraction_lost']:.1f}% of the ring",
+                      flush=True)
         e = errors(ms, kernels, consts)
         # Whether the discrete equilibrium is a local minimum of the energy (0) or a saddle
         # (its unstable directions): a continuation may leave an unstable branch.
@@ -200,7 +215,7 @@ def run(output_dir, comm):
                   f"{lev['dofs']}, Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, "
                   f"|u|_H1 {e[2]:.3e}, unstable directions {unstable}", flush=True)
         # After every level: nothing computed is lost if a finer one fails.
-        summary = _summary(material, formulation, amplitude, comm, levels, None)
+        summary = _summary(material, formulation, amplitude, comm, levels, None, ellipticity)
         write_summary(output_dir, summary, comm)
     _write_finest(output_dir, comm, summary, last)
     if comm.rank == 0:
@@ -210,6 +225,88 @@ def run(output_dir, comm):
         print(f"[mms_ring] rates between the two finest levels: Pi {fine['pi_l2']:.2f}, "
               f"p {fine['p_l2']:.2f}, u {fine['u_h1']:.2f}")
     return summary
+
+
+def _sphere_directions(count):
+    """``count`` unit vectors spread over the sphere (a Fibonacci lattice)."""
+    i = np.arange(count) + 0.5
+    polar = np.arccos(1.0 - 2.0 * i / count)
+    azimuth = np.pi * (1.0 + 5.0 ** 0.5) * i
+    return np.stack([np.cos(azimuth) * np.sin(polar), np.sin(azimuth) * np.sin(polar),
+                     np.cos(polar)], axis=1)
+
+
+def ring_sample(radial=26, around=72, layers=3, height=0.25, inner=0.25, outer=0.5):
+    """Points of a polar grid over the ring (x = r cos t, y, z = r sin t) and their
+    weights r (proportional to the volume each stands for)."""
+    r, t, y = np.meshgrid(np.linspace(inner, outer, radial),
+                          np.linspace(0.0, 2.0 * np.pi, around, endpoint=False),
+                          np.linspace(0.0, height, layers), indexing="ij")
+    x = np.stack([r * np.cos(t), y, r * np.sin(t)], axis=-1).reshape(-1, 3)
+    return x, r.reshape(-1)
+
+
+def ellipticity_margins(ms, amplitude, points, directions=600, normalise=True):
+    """Strong ellipticity of the exact state of amplitude ``amplitude`` at ``points``, with
+    the law, fibres and constants of the solver ``ms`` (fibres circumferential, sheets
+    radial: mms.ring_frame).
+
+    For an incompressible material the exact equilibrium is strongly elliptic at x when
+    m . A(N, N) m > 0 for every unit N and every m orthogonal to n = F^-T N (the
+    Legendre-Hadamard condition on isochoric perturbations), with A = dP/dF at fixed p and
+    P = (G(F) - p J I) F^-T as the discretisation uses (p = p_exact).  Returned per point:
+    the smallest such value over ``directions`` directions N, divided by max |A| there
+    (``normalise``; otherwise in kPa: for neo-Hookean it is the shear modulus at any F, the
+    pressure terms vanishing for m orthogonal to F^-T N).  A negative margin means the
+    continuous problem is not strongly elliptic at that point (loss of ellipticity:
+    mesh-dependent, unstable solutions).  A is a central difference of P in each F_kL
+    (step 1e-6)."""
+    kernel, consts = ms.stress_residual, ms.constants
+    work = np.zeros(he.WORK_SIZE)
+    normals = _sphere_directions(directions)
+    step = 1e-6
+    margins = np.empty(len(points))
+    frames = mms.ring_frame(points)
+
+    def first_piola(F, a, x, p):
+        G = np.zeros((3, 3))
+        kernel(F, a, x, consts, G, work)
+        return (G - p * np.linalg.det(F) * np.eye(3)) @ np.linalg.inv(F).T
+
+    gu = np.zeros((3, 3))
+    for n_, x in enumerate(points):
+        a = np.concatenate([[0.0], frames[n_]])  # xi = 0: passive
+        p = mms.exact_gradient(x, gu, amplitude)
+        F = np.eye(3) + gu
+        tangent = np.zeros((3, 3, 3, 3))
+        for k in range(3):
+            for L in range(3):
+                dF = np.zeros((3, 3))
+                dF[k, L] = step
+                tangent[:, :, k, L] = (first_piola(F + dF, a, x, p)
+                                       - first_piola(F - dF, a, x, p)) / (2.0 * step)
+        acoustic = np.einsum("iJkL,nJ,nL->nik", tangent, normals, normals)
+        current = normals @ np.linalg.inv(F)  # rows: F^-T N
+        current /= np.linalg.norm(current, axis=1)[:, None]
+        t1 = np.cross(current, [0.3, 0.5, 0.8])
+        t1 /= np.linalg.norm(t1, axis=1)[:, None]
+        basis = np.stack([t1, np.cross(current, t1)], axis=1)
+        reduced = np.einsum("nai,nik,nbk->nab", basis, acoustic, basis)
+        reduced = 0.5 * (reduced + reduced.transpose(0, 2, 1))
+        margins[n_] = np.linalg.eigvalsh(reduced)[:, 0].min()
+        if normalise:
+            margins[n_] /= np.abs(tangent).max()
+    return margins
+
+
+def exact_ellipticity(ms, amplitude):
+    """Summary of ellipticity_margins on ring_sample's points: the smallest margin and
+    the volume fraction of the ring where strong ellipticity is lost."""
+    points, weights = ring_sample()
+    margins = ellipticity_margins(ms, amplitude, points)
+    return {"min_margin": float(margins.min()),
+            "volume_fraction_lost": float(weights[margins < 0].sum() / weights.sum()),
+            "points": len(points)}
 
 
 def _write_finest(output_dir, comm, summary, ms):
