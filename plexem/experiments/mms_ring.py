@@ -30,8 +30,9 @@ radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden 
 the exact stress grows from 2 kPa at r = 0.25 to 2e8 kPa at r = 0.5, by a factor e every
 0.004 cm there: meshes that resolve that (h << 0.004 cm) are far beyond these levels, so
 the errors are pre-asymptotic (tests/test_mechanics.py has the measured figures; at 80,
-640 and 4,864 cells they grow: Pi 7.9e4, 4.1e5, 7.3e5).  Smaller amplitudes converge
-(docs/results/mms_ring).
+640 and 4,864 cells they grow: Pi 7.9e4, 4.1e5, 7.3e5); worse, that exact state is not
+strongly elliptic on 8.7% of the ring (ellipticity_margins), so the continuous problem is
+ill-posed there.  Smaller amplitudes converge (docs/results/mms_ring).
 
 The load steps (-mech_load_steps) follow the amplitude: the step to factor lam solves the
 manufactured problem of amplitude lam s (solve_level).
