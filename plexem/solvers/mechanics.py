@@ -636,6 +636,9 @@ class MechanicsSolver(NonlinearSolver):
                 f"one is {self.formulation}"
                 + (" with a follower pressure or Robin springs"
                    if self.formulation == "two_field" else ""))
+        if not PETSc.Sys.hasExternalPackage("mumps"):
+            raise MechanicsError(f"{self.prefix}: unstable_directions needs PETSc built "
+                                 f"with MUMPS (its LDL^T counts the negative pivots)")
         jac = self.space.create_matrix()  # (the solver's own keeps its factorisation)
         self.form.assemble_jacobian(self.solution, jac)
         jac.setOption(PETSc.Mat.Option.SYMMETRIC, True)
