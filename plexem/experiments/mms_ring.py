@@ -289,7 +289,8 @@ def ellipticity_margins(ms, amplitude, points, directions=600, normalise=True):
         acoustic = np.einsum("iJkL,nJ,nL->nik", tangent, normals, normals)
         current = normals @ np.linalg.inv(F)  # rows: F^-T N
         current /= np.linalg.norm(current, axis=1)[:, None]
-        t1 = np.cross(current, [0.3, 0.5, 0.8])
+        # m in the plane orthogonal to n: a basis from the axis least aligned with n.
+        t1 = np.cross(current, np.eye(3)[np.argmin(np.abs(current), axis=1)])
         t1 /= np.linalg.norm(t1, axis=1)[:, None]
         basis = np.stack([t1, np.cross(current, t1)], axis=1)
         reduced = np.einsum("nai,nik,nbk->nab", basis, acoustic, basis)
