@@ -206,11 +206,10 @@ class MechanicsSolver(NonlinearSolver):
         self.symmetric_jacobian = self.formulation == "two_field" and \
             not any(bc.kind in ("pressure", "robin") for bc in self.bcs)
         if pc.getType() == "cholesky" and not self.symmetric_jacobian:
-            why = ", follower pressure or Robin springs" if self.formulation == "two_field" else ""
             raise MechanicsError(
                 f"-{prefix}pc_type cholesky needs a symmetric Jacobian, and this one is not "
-                f"(formulation {self.formulation}{why}): "
-                f"use -{prefix}pc_type lu (run/mech_direct.opts)")
+                f"({self._why_not_symmetric()}): use -{prefix}pc_type lu "
+                f"(run/mech_direct.opts)")
         if pc.getType() in ("lu", "cholesky") and \
                 not PETSc.Options().hasName(prefix + "pc_factor_mat_solver_type"):
             # PETSc's own LU has no pivoting for the zero pressure block: MUMPS by default.
@@ -617,6 +616,11 @@ class MechanicsSolver(NonlinearSolver):
             return False
         return carried + its < self.snes.getTolerances()[3]
 
+    def _why_not_symmetric(self):
+        """Why ``symmetric_jacobian`` is False, for error messages."""
+        why = ", follower pressure or Robin springs" if self.formulation == "two_field" else ""
+        return f"formulation {self.formulation}{why}"
+
     # -- stability ------------------------------------------------------------------------
     def unstable_directions(self):
         """How many independent directions lower the energy of the current state on the
@@ -631,11 +635,8 @@ class MechanicsSolver(NonlinearSolver):
         symmetric Jacobian (``symmetric_jacobian``: two-field, conservative loads)."""
         if not self.symmetric_jacobian:
             raise MechanicsError(
-                f"{self.prefix}: unstable_directions needs a symmetric Jacobian (the "
-                f"two-field formulation without follower pressure or Robin springs); this "
-                f"one is {self.formulation}"
-                + (" with a follower pressure or Robin springs"
-                   if self.formulation == "two_field" else ""))
+                f"{self.prefix}: unstable_directions needs a symmetric Jacobian, and this "
+                f"one is not ({self._why_not_symmetric()})")
         if not PETSc.Sys.hasExternalPackage("mumps"):
             raise MechanicsError(f"{self.prefix}: unstable_directions needs PETSc built "
                                  f"with MUMPS (its LDL^T counts the negative pivots)")
