@@ -193,8 +193,9 @@ def run(output_dir, comm):
         formulation = ms.formulation
         if ellipticity is None:
             # Whether the continuous problem is well posed at this amplitude (the law and
-            # the exact state only, so once per run).
-            ellipticity = exact_ellipticity(ms, amplitude)
+            # the exact state only, so once per run, on one rank).
+            ellipticity = comm.bcast(exact_ellipticity(ms, amplitude) if comm.rank == 0
+                                     else None, root=0)
             if comm.rank == 0:
                 print(f"[mms_ring] exact state: smallest ellipticity margin "
                       f"{ellipticity['min_margin']:.3g}, strong ellipticity lost on "
