@@ -18,32 +18,13 @@ from plexem.petsc import init
 
 PETSc = init(sys.argv)
 import numba  # noqa: E402
+from mech_factor_probe import converged_solver  # noqa: E402
 
 from plexem.fem.ordering import nested_dissection  # noqa: E402
-from plexem.mesh.build import create_box  # noqa: E402
-from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver  # noqa: E402
 
 which = sys.argv[1] if len(sys.argv) > 1 else "beam"
-if which == "beam":
-    mesh = create_box((110, 11, 11), (0, 0, 0), (10, 1, 1))
-    fibres = np.tile(np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1], (mesh.num_cells, 1))
-    bcs = [BoundaryCondition("dirichlet", "xmin"), BoundaryCondition("pressure", "zmin", 0.004)]
-    ms = MechanicsSolver(
-        mesh,
-        fibres,
-        bcs,
-        material="guccione",
-        active="none",
-        material_values={"C": 2.0, "bf": 8.0, "bt": 2.0, "bfs": 4.0},
-    )
-else:
-    n = 16
-    mesh = create_box((n, n, n), (0, 0, 0), (1, 1, 1))
-    fibres = np.tile(np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1], (mesh.num_cells, 1))
-    bcs = [BoundaryCondition("normal", lab) for lab in ("xmin", "ymin", "zmin")]
-    ms = MechanicsSolver(mesh, fibres, bcs)
-    ms.set_activation(np.full(mesh.num_vertices, -0.1))
-ms.solve()
+ms = converged_solver(which)  # the cantilever or the 16^3 active cube, solved
+mesh = ms.mesh
 form = ms.form
 u = ms.solution
 mat = ms.matrix
