@@ -33,6 +33,12 @@ the matrix in one of three ways (``mode``):
 Per local dof the CSR loops read ``rowl`` (row in the owned block, ROW_CONSTRAINED or
 ROW_GHOST), ``cold`` (column in Ad, or -1) and ``colo`` (if not in Ad: compressed column in
 Ao, COL_CONSTRAINED for a Dirichlet dof, COL_MISSING if in neither block).
+
+Inside the loops, rows of the tabulations and per-cell arrays are taken with
+plexem.views.row/row2 and the kernels' array arguments passed through plexem.views.unowned:
+numba's own views and the arguments of an inlined kernel cost an atomic reference increment
+and decrement each, at every quadrature point (a quarter of the mechanics Jacobian's
+element computation on the active cube, twelve pairs per point; plexem.views).
 """
 
 import numba
@@ -457,6 +463,7 @@ _TEMPLATE = r'''
 import numba
 import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
+from plexem.views import row, row2, unowned
 from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
                               _add_blocks, _aux_t, _basis_t, _corners, _expand, _gather,
                               _jacobian_scratch, _position, _search, _solution_t,
@@ -626,16 +633,17 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
     f1 = np.zeros((ncomp, 3))
     for ci in range(cells.shape[0]):
         c = cells[ci]
-        cv = cell_vertices[c]
-        _gather(cell_dofs[c], uloc, ue)
+        cv = row(cell_vertices, c)
+        _gather(row(cell_dofs, c), uloc, ue)
         re[:] = 0.0
         _corners(cv, coords, xc)
         for q in range(nq):
-            _point(xc, phi[q], gphi, dphi[q], invj[c, q], x)
-            _evaluate(c, q, ue, fam, off, stride, phi[q], gphi, aux_n, aux_c, aux_q, cv,
+            _point(xc, row(phi, q), gphi, row(dphi, q), row2(invj, c, q), x)
+            _evaluate(c, q, ue, fam, off, stride, row(phi, q), gphi, aux_n, aux_c, aux_q, cv,
                       u, gu, a, ga)
-            residual_kernel(u, gu, a, ga, x, consts, f0, f1)
-            _add_residual(re, wdet[c, q], fam, off, stride, phi[q], gphi, f0, f1)
+            residual_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
+                            unowned(consts), unowned(f0), unowned(f1))
+            _add_residual(re, wdet[c, q], fam, off, stride, row(phi, q), gphi, f0, f1)
         for i in range(ndof):
             rloc[cell_dofs[c, i]] += re[i]
 
@@ -664,8 +672,8 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
     out = 0
     for ci in range(cells.shape[0]):
         c = cells[ci]
-        cv = cell_vertices[c]
-        dofs = cell_dofs[c]
+        cv = row(cell_vertices, c)
+        dofs = row(cell_dofs, c)
         if reads_u or reads_gu:
             _gather(dofs, uloc, ue)
         if reads_x:
@@ -673,13 +681,14 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
         active[:, :] = False
         for q in range(nq):
             if reads_x:
-                _position(xc, phi[q], x)
-            _basis_t(phi[q], dphi[q], invj[c, q], tb)
+                _position(xc, row(phi, q), x)
+            _basis_t(row(phi, q), row(dphi, q), row2(invj, c, q), tb)
             if reads_u or reads_gu:
                 _solution_t(ue, fam, off, stride, tb, u, gu, reads_u, reads_gu)
             if reads_a or reads_ga:
                 _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
-            jacobian_kernel(u, gu, a, ga, x, consts, g0, g1, g2, g3)
+            jacobian_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
+                            unowned(consts), unowned(g0), unowned(g1), unowned(g2), unowned(g3))
             _add_blocks(kb, active, wdet[c, q], fam, tb, g0, g1, g2, g3)
         # <insert element c>
     return out
@@ -711,16 +720,18 @@ def residual_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, 
     for k in range(fcells.shape[0]):
         c = fcells[k]
         lf = lfaces[k]
-        cv = cell_vertices[c]
-        _gather(cell_dofs[c], uloc, ue)
+        cv = row(cell_vertices, c)
+        _gather(row(cell_dofs, c), uloc, ue)
         re[:] = 0.0
         _corners(cv, coords, xc)
         for q in range(nq):
-            _point(xc, fphi[lf, q], gphi, fdphi[lf, q], finvj[k, q], x)
-            _evaluate(c, 0, ue, fam, off, stride, fphi[lf, q], gphi, aux_n, aux_c, aux_q, cv,
+            _point(xc, row2(fphi, lf, q), gphi, row2(fdphi, lf, q), row2(finvj, k, q), x)
+            _evaluate(c, 0, ue, fam, off, stride, row2(fphi, lf, q), gphi, aux_n, aux_c, aux_q, cv,
                       u, gu, a, ga)
-            boundary_residual_kernel(u, gu, a, ga, x, fnormal[k, q], consts, f0, f1)
-            _add_residual(re, fda[k, q], fam, off, stride, fphi[lf, q], gphi, f0, f1)
+            boundary_residual_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
+                                     row2(fnormal, k, q), unowned(consts), unowned(f0),
+                                     unowned(f1))
+            _add_residual(re, fda[k, q], fam, off, stride, row2(fphi, lf, q), gphi, f0, f1)
         for i in range(ndof):
             rloc[cell_dofs[c, i]] += re[i]
 
@@ -745,8 +756,8 @@ def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, f
     for k in range(fcells.shape[0]):
         c = fcells[k]
         lf = lfaces[k]
-        cv = cell_vertices[c]
-        dofs = cell_dofs[c]
+        cv = row(cell_vertices, c)
+        dofs = row(cell_dofs, c)
         if reads_u or reads_gu:
             _gather(dofs, uloc, ue)
         if reads_x:
@@ -754,13 +765,15 @@ def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, f
         active[:, :] = False
         for q in range(nq):
             if reads_x:
-                _position(xc, fphi[lf, q], x)
-            _basis_t(fphi[lf, q], fdphi[lf, q], finvj[k, q], tb)
+                _position(xc, row2(fphi, lf, q), x)
+            _basis_t(row2(fphi, lf, q), row2(fdphi, lf, q), row2(finvj, k, q), tb)
             if reads_u or reads_gu:
                 _solution_t(ue, fam, off, stride, tb, u, gu, reads_u, reads_gu)
             if reads_a or reads_ga:
                 _aux_t(c, 0, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
-            boundary_jacobian_kernel(u, gu, a, ga, x, fnormal[k, q], consts, g0, g1, g2, g3)
+            boundary_jacobian_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
+                                     row2(fnormal, k, q), unowned(consts), unowned(g0),
+                                     unowned(g1), unowned(g2), unowned(g3))
             _add_blocks(kb, active, fda[k, q], fam, tb, g0, g1, g2, g3)
         # <insert element k>
     return out
@@ -796,14 +809,15 @@ def functional_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, st
     total = 0.0
     for ci in range(cells.shape[0]):
         c = cells[ci]
-        cv = cell_vertices[c]
-        _gather(cell_dofs[c], uloc, ue)
+        cv = row(cell_vertices, c)
+        _gather(row(cell_dofs, c), uloc, ue)
         _corners(cv, coords, xc)
         for q in range(nq):
-            _point(xc, phi[q], gphi, dphi[q], invj[c, q], x)
-            _evaluate(c, q, ue, fam, off, stride, phi[q], gphi, aux_n, aux_c, aux_q, cv,
+            _point(xc, row(phi, q), gphi, row(dphi, q), row2(invj, c, q), x)
+            _evaluate(c, q, ue, fam, off, stride, row(phi, q), gphi, aux_n, aux_c, aux_q, cv,
                       u, gu, a, ga)
-            total += wdet[c, q] * functional_kernel(u, gu, a, ga, x, consts)
+            total += wdet[c, q] * functional_kernel(unowned(u), unowned(gu), unowned(a),
+                                                    unowned(ga), unowned(x), unowned(consts))
     return total
 
 
@@ -827,15 +841,17 @@ def functional_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam
     for k in range(fcells.shape[0]):
         c = fcells[k]
         lf = lfaces[k]
-        cv = cell_vertices[c]
-        _gather(cell_dofs[c], uloc, ue)
+        cv = row(cell_vertices, c)
+        _gather(row(cell_dofs, c), uloc, ue)
         _corners(cv, coords, xc)
         for q in range(nq):
-            _point(xc, fphi[lf, q], gphi, fdphi[lf, q], finvj[k, q], x)
-            _evaluate(c, 0, ue, fam, off, stride, fphi[lf, q], gphi, aux_n, aux_c, aux_q, cv,
+            _point(xc, row2(fphi, lf, q), gphi, row2(fdphi, lf, q), row2(finvj, k, q), x)
+            _evaluate(c, 0, ue, fam, off, stride, row2(fphi, lf, q), gphi, aux_n, aux_c, aux_q, cv,
                       u, gu, a, ga)
-            total += fda[k, q] * boundary_functional_kernel(u, gu, a, ga, x, fnormal[k, q],
-                                                            consts)
+            total += fda[k, q] * boundary_functional_kernel(unowned(u), unowned(gu), unowned(a),
+                                                            unowned(ga), unowned(x),
+                                                            row2(fnormal, k, q),
+                                                            unowned(consts))
     return total
 '''
 

@@ -63,6 +63,7 @@ import math
 import numba
 import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
+from plexem.views import row, row2, unowned
 from plexem.fem.geometry import inv3
 from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
                               _aux_t, _corners, _expand, _gather, _jacobian_scratch,
@@ -136,8 +137,8 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
     jmin = np.inf
     for ci in range(cells.shape[0]):
         c = cells[ci]
-        cv = cell_vertices[c]
-        dofs = cell_dofs[c]
+        cv = row(cell_vertices, c)
+        dofs = row(cell_dofs, c)
         _gather(dofs, uloc, ue)
         _corners(cv, coords, xc)
         Pi[:, :] = 0.0
@@ -146,10 +147,11 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
         jint = 0.0
         rp = 0.0
         for q in range(nq):
-            _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
+            _point_t(xc, row(phi, q), row(dphi, q), row2(invj, c, q), x, tb)
             _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
-            residual_kernel(F, a, x, consts, G, work)
+            residual_kernel(unowned(F), unowned(a), unowned(x), unowned(consts), unowned(G),
+                            unowned(work))
             w = wdet[c, q]
             _beta(Finv, tb, beta_q)
             if PROJECTED:
@@ -222,18 +224,19 @@ def cell_quantities(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, str
     work = np.empty(WORK_SIZE)
     for ci in range(cells.shape[0]):
         c = cells[ci]
-        cv = cell_vertices[c]
-        dofs = cell_dofs[c]
+        cv = row(cell_vertices, c)
+        dofs = row(cell_dofs, c)
         _gather(dofs, uloc, ue)
         _corners(cv, coords, xc)
         for j in range(out.shape[1]):
             out[c, j] = 0.0
         vol = 0.0
         for q in range(nq):
-            _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
+            _point_t(xc, row(phi, q), row(dphi, q), row2(invj, c, q), x, tb)
             _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
-            residual_kernel(F, a, x, consts, G, work)
+            residual_kernel(unowned(F), unowned(a), unowned(x), unowned(consts), unowned(G),
+                            unowned(work))
             w = wdet[c, q]
             vol += w
             out[c, 9] += w * J
@@ -285,8 +288,8 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
     out = 0
     for ci in range(cells.shape[0]):
         c = cells[ci]
-        cv = cell_vertices[c]
-        dofs = cell_dofs[c]
+        cv = row(cell_vertices, c)
+        dofs = row(cell_dofs, c)
         _gather(dofs, uloc, ue)
         _corners(cv, coords, xc)
         Pi[:, :] = 0.0
@@ -294,17 +297,18 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
         vol = 0.0
         jint = 0.0
         for q in range(nq):
-            _point_t(xc, phi[q], dphi[q], invj[c, q], x, tb)
+            _point_t(xc, row(phi, q), row(dphi, q), row2(invj, c, q), x, tb)
             _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga)
             J = _deformation(gu, F, Finv)
-            jacobian_kernel(F, a, x, consts, G, dG, work)
+            jacobian_kernel(unowned(F), unowned(a), unowned(x), unowned(consts), unowned(G),
+                            unowned(dG), unowned(work))
             w = wdet[c, q]
             wq[q] = w
             jq[q] = J
             for i in range(3):
                 for m in range(3):
                     finvq[q, i, m] = Finv[i, m]
-            _beta(Finv, tb, beta[q])
+            _beta(Finv, tb, row(beta, q))
             for b in range(8):
                 for m in range(3):
                     bbar[b, m] += w * beta[q, b, m]

@@ -40,13 +40,7 @@ import math
 import numba
 import numpy as np
 
-try:  # numba's extension internals, for scratch_view (a fallback below if they move)
-    from numba.core import cgutils, types
-    from numba.core.imputils import impl_ret_borrowed
-    from numba.extending import intrinsic
-    from numba.np.arrayobj import make_array, populate_array
-except ImportError:  # pragma: no cover
-    intrinsic = None
+from plexem.views import scratch_view  # noqa: F401  (the kernels import it from here)
 
 # Layout of the constants array of the mechanics kernels.
 # K_AUGMENTED: the augmented-Lagrangian coefficient of the two-field loop (plexem.fem.mixed),
@@ -59,61 +53,18 @@ PAIRS = np.array([[0, 0], [1, 1], [2, 2], [0, 1], [0, 2], [1, 2]], dtype=np.int6
 WORK_SIZE = 320
 
 
-def _scratch_view(typingctx, buf, start, shape):
-    """buf[start:start + prod(shape)] as a C-contiguous array of ``shape`` (a tuple of
-    ints), sharing buf's memory: the kernels' views into their ``work`` scratch.  numba's
-    ``reshape`` validates its argument at run time, 35-70 ns a call, and the kernels made 12
-    such views per quadrature point (half the time of the Holzapfel-Ogden tangent,
-    scaling/README.md, "Session 6"); this one is free.  No bounds check: the layouts of
-    KERNEL_TEMPLATE stay within WORK_SIZE."""
-    if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"
-            and isinstance(start, types.Integer) and isinstance(shape, types.UniTuple)
-            and isinstance(shape.dtype, types.Integer)):
-        return None
-    ndim = shape.count
-    view_type = types.Array(buf.dtype, ndim, "C")
-
-    def codegen(context, builder, sig, args):
-        src = make_array(sig.args[0])(context, builder, value=args[0])
-        dims = [context.cast(builder, d, sig.args[2].dtype, types.intp)
-                for d in cgutils.unpack_tuple(builder, args[2], ndim)]
-        itemsize = context.get_constant(
-            types.intp, context.get_abi_sizeof(context.get_data_type(buf.dtype)))
-        strides = [None] * ndim
-        stride = itemsize
-        for d in range(ndim - 1, -1, -1):
-            strides[d] = stride
-            stride = builder.mul(stride, dims[d])
-        offset = context.cast(builder, args[1], sig.args[1], types.intp)
-        view = make_array(view_type)(context, builder)
-        populate_array(view, data=builder.gep(src.data, [offset]), shape=dims, strides=strides,
-                       itemsize=itemsize, meminfo=src.meminfo, parent=src.parent)
-        return impl_ret_borrowed(context, builder, view_type, view._getvalue())
-
-    return view_type(buf, start, shape), codegen
-
-
-if intrinsic is not None:
-    scratch_view = intrinsic(_scratch_view)
-else:  # pragma: no cover
-    @numba.njit(cache=True, inline="always")
-    def scratch_view(buf, start, shape):
-        size = 1
-        for d in shape:
-            size *= d
-        return buf[start:start + size].reshape(shape)
-
-
 @numba.njit(cache=True, inline="always")
-def material_frame(a, frame):
+def material_frame(a, start, frame):
     """Orthonormal frame rows (f0, s0, n0 = f0 x s0) from the (possibly interpolated,
-    hence not exactly orthonormal) f0 and s0 in a[0:6], by Gram-Schmidt."""
-    nf = math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    hence not exactly orthonormal) f0 and s0 in a[start:start + 6], by Gram-Schmidt."""
+    f = start
+    s = start + 3
+    nf = math.sqrt(a[f] * a[f] + a[f + 1] * a[f + 1] + a[f + 2] * a[f + 2])
     for i in range(3):
-        frame[0, i] = a[i] / nf
-    d = frame[0, 0] * a[3] + frame[0, 1] * a[4] + frame[0, 2] * a[5]
+        frame[0, i] = a[f + i] / nf
+    d = frame[0, 0] * a[s] + frame[0, 1] * a[s + 1] + frame[0, 2] * a[s + 2]
     for i in range(3):
-        frame[1, i] = a[3 + i] - d * frame[0, i]
+        frame[1, i] = a[s + i] - d * frame[0, i]
     ns = math.sqrt(frame[1, 0] ** 2 + frame[1, 1] ** 2 + frame[1, 2] ** 2)
     for i in range(3):
         frame[1, i] /= ns
@@ -320,11 +271,11 @@ def _stress(F, a, k, G, work):
     frame = scratch_view(work, 0, (3, 3))
     E = scratch_view(work, 9, (3, 3))
     W = scratch_view(work, 18, (3, 3))
-    g = work[54:57]
-    c = work[57:63]
-    dpsi = work[63:69]
+    g = scratch_view(work, 54, (3,))
+    c = scratch_view(work, 57, (6,))
+    dpsi = scratch_view(work, 63, (6,))
     d2psi = scratch_view(work, 69, (6, 6))
-    material_frame(a[A_FRAME:A_FRAME + 6], frame)
+    material_frame(a, A_FRAME, frame)
     xi = a[A_XI]
     active_strain_factors(xi, k, g)
     scaled_frame(frame, g, E)
@@ -342,13 +293,14 @@ def _stress(F, a, k, G, work):
     return ta
 
 
-@numba.njit(cache=True)
+# Both kernels are inlined into the loops (no call per quadrature point).
+@numba.njit(cache=True, inline="always")
 def stress_residual(F, a, x, k, G, work):
     # G(u) = dPsi/dF F^T at one point.
     _stress(F, a, k, G, work)
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def stress_jacobian(F, a, x, k, G, dG, work):
     # G(u) and dG/dF at one point.
     ta = _stress(F, a, k, G, work)
