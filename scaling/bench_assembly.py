@@ -547,7 +547,7 @@ class Case:
         ia, a = np.zeros(0, dtype=it), np.zeros(0)
         ghost = np.empty(len(self.form.cells), dtype=np.int64)
         args = (*self.args, loops.INSERT_CSR, self.mat.handle, rowl, cold, colo, ia, ia, a,
-                ia, ia, a, ghost)
+                ia, ia, a, ghost, loops.NO_MAP)
 
         def run():
             if jac(*args) != 0:

@@ -20,6 +20,7 @@ PETSc = init(sys.argv)
 import numba  # noqa: E402
 from mech_factor_probe import converged_solver  # noqa: E402
 
+from plexem.fem import loops  # noqa: E402
 from plexem.fem.ordering import nested_dissection  # noqa: E402
 
 which = sys.argv[1] if len(sys.argv) > 1 else "beam"
@@ -126,6 +127,7 @@ form.assemble_jacobian(u, mat)
 a = list(cap["a"])
 nbase = 16
 print("mode", a[nbase])
+a[nbase] = loops.INSERT_CSR  # (not the map, which ignores rowl)
 a[nbase + 2] = np.full_like(a[nbase + 2], -1)  # rowl: all constrained -> no insertion
 
 
@@ -139,6 +141,7 @@ kind, index = nested_dissection(mesh.coordinates, mesh.cell_vertices)
 ndcells = index[kind == 1].astype(a[0].dtype)
 assert len(ndcells) == len(a[0])
 a_full = list(cap["a"])
+a_full[nbase] = loops.INSERT_CSR  # searched positions: the map's rows follow the cells
 nat = a_full[0].copy()
 
 

@@ -294,6 +294,26 @@ def test_csr_path_matches_matsetvalueslocal(mesh, name, paths):
     assert _everywhere(states[0] < states[1] < states[2]), states
 
 
+@pytest.mark.parametrize("name", ["scalar", "vector_dirichlet", "q1_vector_p0", "ep_diagonal"])
+def test_insertion_map_matches_the_searched_csr_path_bitwise(mesh, name, monkeypatch):
+    """The re-assemblies go through the insertion map built at the first direct assembly
+    (loops.INSERT_MAP) and give, bit for bit, the matrix of the CSR path that searches each
+    position (_coupled_jacobian's diagonal blocks are active in some elements only)."""
+    space, form, diagonal = _case(name, mesh)
+    u = _state(space)
+    mat = space.create_matrix()
+    form.assemble_jacobian(u, mat, diagonal=diagonal)  # MatSetValuesLocal: the pattern
+    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    maps = assembly._CSRMaps.of(mat)
+    assert _everywhere(maps is not None and maps.element_maps.get(form) is not None)
+    with_map = _csr(mat)
+    monkeypatch.setattr(assembly, "_insertion_map_of", lambda form, csr, arrays: None)
+    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    searched = _csr(mat)
+    assert _everywhere(all(np.array_equal(a, b) for a, b in zip(with_map, searched)))
+    assert mat.norm() > 0
+
+
 def test_csr_path_with_another_state_and_wrapper(mesh, paths):
     """A different u gives the MatSetValuesLocal matrix at that u, also through another
     petsc4py wrapper of the same matrix (as TS callbacks receive)."""

@@ -16,6 +16,7 @@ not in the pattern, that assembly is redone through MatSetValuesLocal.
 """
 
 import contextlib
+import weakref
 
 import numpy as np
 
@@ -242,14 +243,17 @@ class Form:
                        else csr.empty)
             if cell_args is not None:
                 ghost = np.empty(len(self.cells), dtype=np.int64)
-                n = self._jac_aij(*cell_args, loops.INSERT_CSR, handle, *maps, *arrays, ghost)
+                pos = _insertion_map_of(self, csr, arrays)
+                mode = loops.INSERT_CSR if pos is None else loops.INSERT_MAP
+                n = self._jac_aij(*cell_args, mode, handle, *maps, *arrays, ghost,
+                                  loops.NO_MAP if pos is None else pos)
                 if n < 0:
                     return False
                 ghosts[None] = ghost[:n]
             for label, args in face_args.items():
                 ghost = np.empty(len(args[0]), dtype=np.int64)
                 n = self._jac_faces[label](*args, loops.INSERT_CSR, handle, *maps, *arrays,
-                                           ghost)
+                                           ghost, loops.NO_MAP)
                 if n < 0:
                     return False
                 ghosts[label] = ghost[:n]
@@ -264,7 +268,8 @@ class Form:
                 continue
             if label is None:
                 args = (ghost,) + cell_args[1:]
-                ierr |= self._jac_aij(*args, loops.INSERT_GHOST, handle, *maps, *arrays, ghost)
+                ierr |= self._jac_aij(*args, loops.INSERT_GHOST, handle, *maps, *arrays, ghost,
+                                      loops.NO_MAP)
             else:
                 fcells, lfaces, cd, cv, x, ua, fam, off, st, fphi, fdphi, invj, da, nrm, an, \
                     ac, k = face_args[label]
@@ -272,13 +277,31 @@ class Form:
                         np.ascontiguousarray(invj[ghost]), np.ascontiguousarray(da[ghost]),
                         np.ascontiguousarray(nrm[ghost]), an, ac, k)
                 ierr |= self._jac_faces[label](*args, loops.INSERT_GHOST, handle, *maps,
-                                               *arrays, ghost)
+                                               *arrays, ghost, loops.NO_MAP)
         self._check(ierr)
         if diagonal is not None:
             ghost_rows = csr.rowl[rows] == loops.ROW_GHOST
             if ghost_rows.any():
                 _add_diagonal_local(mat, rows[ghost_rows], vals[ghost_rows])
         return True
+
+
+def _insertion_map_of(form, csr, arrays):
+    """The cells' insertion map (loops.INSERT_MAP) for the matrix of ``csr``, built at the
+    first direct assembly and kept with the matrix's maps (a new pattern makes new maps,
+    hence a new insertion map); None if an element entry is not in the pattern."""
+    maps = csr.element_maps
+    if form not in maps:
+        ia_d, ja_d, _, ia_o, ja_o, _ = arrays
+        ndof = form.space.cell_dofs.shape[1]
+        big = max(len(ja_d), len(ja_o)) >= np.iinfo(np.int32).max - 2
+        pos = np.empty((len(form.cells), ndof * ndof), dtype=np.int64 if big else np.int32)
+        ok = loops.build_insertion_map(form.cells, form.space.cell_dofs, csr.rowl, csr.cold,
+                                       csr.colo, ia_d, ja_d, ia_o, ja_o, pos) == 0
+        if ok:
+            pos.flags.writeable = False  # the loops' one signature (loops.NO_MAP)
+        maps[form] = pos if ok else None
+    return maps[form]
 
 
 def _diagonal_arrays(diagonal):
@@ -335,6 +358,8 @@ class _CSRMaps:
         colo[lg < 0] = loops.COL_CONSTRAINED
         self.colo = np.ascontiguousarray(colo, dtype=it)
         self.empty = (np.zeros(0, dtype=it), np.zeros(0, dtype=it), np.zeros(0))
+        # Form -> its cells' insertion map into this pattern (or None): _insertion_map_of.
+        self.element_maps = weakref.WeakKeyDictionary()
 
     @classmethod
     def record(cls, mat):

@@ -29,7 +29,11 @@ the matrix in one of three ways (``mode``):
                 matrix (its diagonal block Ad and, in parallel, off-diagonal block Ao),
                 positions found by searching the CSR column indices; cells with rows owned
                 by other ranks are listed for
-  INSERT_GHOST  those rows only, with MatSetValuesLocal (PETSc's stash).
+  INSERT_GHOST  those rows only, with MatSetValuesLocal (PETSc's stash);
+  INSERT_MAP    as INSERT_CSR, through positions found once (``build_insertion_map``: per
+                cell and element entry its place in Ad, or -(place in Ao) - 2, or -1 for
+                none), so no search and no check per entry.  The map costs 4 bytes per
+                element entry, about 0.8 times the matrix's own storage on Q1 hexahedra.
 Per local dof the CSR loops read ``rowl`` (row in the owned block, ROW_CONSTRAINED or
 ROW_GHOST), ``cold`` (column in Ad, or -1) and ``colo`` (if not in Ad: compressed column in
 Ao, COL_CONSTRAINED for a Dirichlet dof, COL_MISSING if in neither block).
@@ -44,11 +48,15 @@ element computation on the active cube, twelve pairs per point; plexem.views).
 import numba
 import numpy as np
 
-INSERT_LOCAL, INSERT_CSR, INSERT_GHOST = 0, 1, 2
+INSERT_LOCAL, INSERT_CSR, INSERT_GHOST, INSERT_MAP = 0, 1, 2, 3
 ROW_CONSTRAINED, ROW_GHOST = -1, -2
 COL_CONSTRAINED, COL_MISSING = -1, -2
 # Returned by the CSR loops when an entry is not in the matrix's nonzero pattern.
 MISSING = -1
+# The ``pos`` of loops that insert without a map (read-only, as every map is: one compiled
+# signature).
+NO_MAP = np.zeros((0, 0), dtype=np.int32)
+NO_MAP.flags.writeable = False
 
 
 @numba.njit(cache=True)
@@ -390,7 +398,9 @@ _INSERT_CSR = """\
 # the element index the ghost list records): the element's blocks go into the CSR values
 # (INSERT_CSR), or are expanded and added by MatSetValuesLocal.
 _INSERT_ELEMENT = """\
-        if mode == INSERT_CSR:
+        if mode == INSERT_MAP:
+            # <insert map>
+        elif mode == INSERT_CSR:
             # <insert csr>
             if missing:
                 return MISSING
@@ -416,17 +426,82 @@ def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
     return jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
                               phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts,
                               np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
-                              ei, np.zeros(0), np.zeros(0, dtype=np.int64))
+                              ei, np.zeros(0), np.zeros(0, dtype=np.int64), NO_MAP)
 '''
+
+
+# Pasted likewise (at "# <insert map>"): the element's active blocks through the positions
+# of ``pos`` (row MAPROW: the loop's index into its cells), rows owned elsewhere skipped
+# there (-1) and listed for INSERT_GHOST.
+_INSERT_MAP = """\
+            ghost_rows = False
+            for jj in range(ndof):
+                if rowl[dofs[jj]] == ROW_GHOST:
+                    ghost_rows = True
+            e = 0
+            for ii in range(ndof):
+                kr = comp[ii]
+                na = node[ii]
+                for jj in range(ndof):
+                    p = pos[MAPROW, e]
+                    e += 1
+                    lc = comp[jj]
+                    if p == -1 or not active[kr, lc]:
+                        continue
+                    v = kb[kr, lc, na, node[jj]]
+                    if p >= 0:
+                        a_d[p] += v
+                    else:
+                        a_o[-p - 2] += v
+            if ghost_rows:
+                ghost[out] = ELEMENT
+                out += 1
+"""
 
 
 def complete_template(source):
     """A loop template with its shared pieces pasted in (this module's and plexem.fem.mixed's)."""
     insert = _INSERT_ELEMENT.replace("            # <insert csr>\n", _INSERT_CSR)
-    for element in ("c", "k"):
+    insert = insert.replace("            # <insert map>\n", _INSERT_MAP)
+    # The element index the ghost list records, and the loop's index (the map's row).
+    for element, index in (("c", "ci"), ("k", "k")):
         source = source.replace(f"        # <insert element {element}>\n",
-                                insert.replace("ghost[out] = ELEMENT", f"ghost[out] = {element}"))
+                                insert.replace("ghost[out] = ELEMENT", f"ghost[out] = {element}")
+                                .replace("MAPROW", index))
     return source.replace("# <jacobian_cells>\n", _JACOBIAN_CELLS)
+
+
+@numba.njit(cache=True)
+def build_insertion_map(cells, cell_dofs, rowl, cold, colo, ia_d, ja_d, ia_o, ja_o, pos):
+    """pos[ci, i * ndof + j] = where entry (i, j) of the element matrix of cells[ci] goes
+    (module doc, INSERT_MAP); returns MISSING if an entry of an owned row is not in the
+    pattern (pos is then incomplete), else 0."""
+    ndof = cell_dofs.shape[1]
+    have_o = ia_o.shape[0] > 0
+    for ci in range(cells.shape[0]):
+        dofs = cell_dofs[cells[ci]]
+        for i in range(ndof):
+            r = rowl[dofs[i]]
+            for j in range(ndof):
+                e = i * ndof + j
+                pos[ci, e] = -1
+                if r < 0:
+                    continue
+                cd = cold[dofs[j]]
+                co = colo[dofs[j]]
+                if cd >= 0:
+                    p = _search(ja_d, ia_d[r], ia_d[r + 1] - 1, cd)
+                    if p < 0:
+                        return MISSING
+                    pos[ci, e] = p
+                elif co >= 0 and have_o:
+                    p = _search(ja_o, ia_o[r], ia_o[r + 1] - 1, co)
+                    if p < 0:
+                        return MISSING
+                    pos[ci, e] = -p - 2
+                elif co != COL_CONSTRAINED:
+                    return MISSING
+    return 0
 
 
 @numba.njit(cache=True)
@@ -464,10 +539,10 @@ import numba
 import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
 from plexem.views import row, row2, unowned
-from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
-                              _add_blocks, _aux_t, _basis_t, _corners, _expand, _gather,
-                              _jacobian_scratch, _position, _search, _solution_t,
-                              element_layout)
+from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, INSERT_MAP, MISSING,
+                              NO_MAP, ROW_GHOST, _add_blocks, _aux_t, _basis_t, _corners,
+                              _expand, _gather, _jacobian_scratch, _position, _search,
+                              _solution_t, element_layout)
 
 
 @numba.njit(cache=True, inline="always")
@@ -653,7 +728,7 @@ def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
 @numba.njit(cache=True, fastmath={"contract"})
 def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi,
                        dphi, invj, wdet, aux_n, aux_c, aux_q, consts, mode, mat, rowl, cold,
-                       colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost):
+                       colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost, pos):
     """Element Jacobians of ``cells`` added to the matrix as ``mode`` says (module doc).
 
     INSERT_CSR returns the number of cells with rows owned elsewhere, listed in ``ghost``,
@@ -739,7 +814,7 @@ def residual_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, 
 @numba.njit(cache=True, fastmath={"contract"})
 def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off,
                        stride, fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, mode,
-                       mat, rowl, cold, colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost):
+                       mat, rowl, cold, colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost, pos):
     """Boundary-face Jacobians (of the faces' cells' dofs), added as ``mode`` says; like
     jacobian_cells_aij, with ``ghost`` listing face indices (into fcells)."""
     ncomp = fam.shape[0]
@@ -787,7 +862,7 @@ def jacobian_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, 
     return jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off,
                               stride, fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts,
                               np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
-                              ei, np.zeros(0), np.zeros(0, dtype=np.int64))
+                              ei, np.zeros(0), np.zeros(0, dtype=np.int64), NO_MAP)
 
 
 @numba.njit(cache=True)

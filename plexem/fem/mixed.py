@@ -65,9 +65,9 @@ import numpy as np
 from plexem.petsc import mat_set_values_local, ADD_VALUES
 from plexem.views import row, row2, unowned
 from plexem.fem.geometry import inv3
-from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, MISSING, ROW_GHOST,
-                              _aux_t, _corners, _expand, _gather, _jacobian_scratch,
-                              _point_t, _search, _solution_t, element_layout)
+from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, INSERT_MAP, MISSING,
+                              NO_MAP, ROW_GHOST, _aux_t, _corners, _expand, _gather,
+                              _jacobian_scratch, _point_t, _search, _solution_t, element_layout)
 
 WORK_SIZE = 320
 # True: the paper's three-field method (Pi in P0, the cell mean of G - p J I); False: the
@@ -254,7 +254,7 @@ def cell_quantities(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, str
 @numba.njit(cache=True, fastmath={"contract"})
 def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi,
                        dphi, invj, wdet, aux_n, aux_c, aux_q, consts, mode, mat, rowl, cold,
-                       colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost):
+                       colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost, pos):
     """Condensed three-field element Jacobians of ``cells`` added as ``mode`` says (see
     plexem.fem.loops; same return values)."""
     ncomp = fam.shape[0]
