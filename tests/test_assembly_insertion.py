@@ -1,5 +1,6 @@
-"""Jacobian insertion (plexem.fem.assembly): after the first assembly, seqaij/mpiaij matrices
-are filled by adding element matrices straight into their CSR values.  That path must give
+"""Jacobian insertion (plexem.fem.assembly): after the first assembly (from the first, for
+FunctionSpace.create_matrix's), seqaij/mpiaij matrices are filled by adding element matrices
+straight into their CSR values.  That path must give
 the matrices MatSetValuesLocal gives, entry by entry, for any mix of Q1/P0 fields, Dirichlet
 constraints, boundary-face Jacobians and ``diagonal=`` entries; repeated assemblies must be
 identical and bump the matrix state (so preconditioners are rebuilt); other matrix types and
@@ -14,7 +15,7 @@ from petsc4py import PETSc
 from plexem.fem import assembly
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import kernel_reads
-from plexem.fem.space import DirichletBC, Field, FunctionSpace
+from plexem.fem.space import ELEMENT_PATTERN_KEY, DirichletBC, Field, FunctionSpace
 from plexem.fem.standard import laplace_jacobian
 from plexem.mesh.build import create_box
 from plexem.physics.kernel_blocks import zero_jacobian_blocks
@@ -237,6 +238,14 @@ def paths(monkeypatch):
     return count
 
 
+def _local_first(mat):
+    """``mat`` (from FunctionSpace.create_matrix) assembled through MatSetValuesLocal the
+    first time, as any matrix without plexem's complete element pattern is: the reference
+    path of these tests."""
+    mat.getDict().pop(ELEMENT_PATTERN_KEY, None)
+    return mat
+
+
 def _csr(mat):
     ai, aj, av = mat.getValuesCSR()
     return ai.copy(), aj.copy(), av.copy()
@@ -274,7 +283,7 @@ def _assert_same_operator(mat, ref, rtol=1e-13):
 def test_csr_path_matches_matsetvalueslocal(mesh, name, paths):
     space, form, diagonal = _case(name, mesh)
     u = _state(space)
-    mat = space.create_matrix()
+    mat = _local_first(space.create_matrix())
     form.assemble_jacobian(u, mat, diagonal=diagonal)
     # The first assembly fixes the pattern, through MatSetValuesLocal.
     assert _everywhere(paths == {"local": 1, "csr": 0, "csr_ok": 0}), paths
@@ -295,15 +304,32 @@ def test_csr_path_matches_matsetvalueslocal(mesh, name, paths):
 
 
 @pytest.mark.parametrize("name", ["scalar", "vector_dirichlet", "q1_vector_p0", "ep_diagonal"])
+def test_matrices_of_the_space_take_the_csr_path_from_their_first_assembly(mesh, name, paths):
+    """FunctionSpace.create_matrix puts every element coupling in the pattern, so even the
+    first assembly adds straight into the CSR values, and gives the MatSetValuesLocal
+    matrix."""
+    space, form, diagonal = _case(name, mesh)
+    u = _state(space)
+    mat = space.create_matrix()
+    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    assert _everywhere(paths == {"local": 0, "csr": 1, "csr_ok": 1}), paths
+    reference = _local_first(space.create_matrix())
+    form.assemble_jacobian(u, reference, diagonal=diagonal)
+    assert _everywhere(paths == {"local": 1, "csr": 1, "csr_ok": 1}), paths
+    assert reference.norm() > 0
+    _assert_same(mat, reference)
+
+
+@pytest.mark.parametrize("name", ["scalar", "vector_dirichlet", "q1_vector_p0", "ep_diagonal"])
 def test_insertion_map_matches_the_searched_csr_path_bitwise(mesh, name, monkeypatch):
     """The re-assemblies go through the insertion map built at the first direct assembly
     (loops.INSERT_MAP) and give, bit for bit, the matrix of the CSR path that searches each
     position (_coupled_jacobian's diagonal blocks are active in some elements only)."""
     space, form, diagonal = _case(name, mesh)
     u = _state(space)
-    mat = space.create_matrix()
+    mat = _local_first(space.create_matrix())
     form.assemble_jacobian(u, mat, diagonal=diagonal)  # MatSetValuesLocal: the pattern
-    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    form.assemble_jacobian(u, mat, diagonal=diagonal)  # the map, built
     maps = assembly._CSRMaps.of(mat)
     assert _everywhere(maps is not None and maps.element_maps.get(form) is not None)
     with_map = _csr(mat)
@@ -318,10 +344,10 @@ def test_csr_path_with_another_state_and_wrapper(mesh, paths):
     """A different u gives the MatSetValuesLocal matrix at that u, also through another
     petsc4py wrapper of the same matrix (as TS callbacks receive)."""
     space, form, _ = _case("q1_vector_p0", mesh)
-    mat = space.create_matrix()
+    mat = _local_first(space.create_matrix())
     form.assemble_jacobian(_state(space, 1), mat)
     u = _state(space, 2)
-    reference = space.create_matrix()
+    reference = _local_first(space.create_matrix())
     form.assemble_jacobian(u, reference)  # first assembly of that matrix: MatSetValuesLocal
     ksp = PETSc.KSP().create(comm=mat.getComm())
     ksp.setOperators(mat)
@@ -337,7 +363,7 @@ def test_preconditioner_rebuilt_after_csr_assembly(mesh, paths):
     values change through the CSR path: preonly then solves the new system exactly."""
     space, form, _ = _case("q1_vector_p0", mesh)
     u = _state(space)
-    mat = space.create_matrix()
+    mat = _local_first(space.create_matrix())
     form.assemble_jacobian(u, mat)
     ksp = PETSc.KSP().create(comm=mat.getComm())
     ksp.setOperators(mat)
@@ -361,11 +387,11 @@ def test_preconditioner_rebuilt_after_csr_assembly(mesh, paths):
 def test_other_matrix_types_use_matsetvalueslocal(mesh, paths):
     space, form, _ = _case("vector_dirichlet", mesh)
     u = _state(space)
-    aij = space.create_matrix()
+    aij = _local_first(space.create_matrix())
     form.assemble_jacobian(u, aij)
     space.dm.setMatType("baij")
     try:
-        baij = space.create_matrix()
+        baij = _local_first(space.create_matrix())
     finally:
         space.dm.setMatType("aij")
     assert _everywhere("baij" in baij.getType())
@@ -382,7 +408,7 @@ def test_entry_outside_pattern_falls_back(mesh, paths):
     space = FunctionSpace(mesh, [Field("u", "Q1", 2)])
     faces = Form(space, None, None, boundary=[("xmax", None, _robin_jacobian)])
     cells = Form(space, None, _coupled_jacobian, constants=[1.0, 0.5])
-    reference = space.create_matrix()
+    reference = _local_first(space.create_matrix())
     u = _state(space)
     cells.assemble_jacobian(u, reference)
     # A bare AIJ matrix with room for every entry, not the DM's (which is pre-filled).
@@ -411,7 +437,7 @@ def test_jacobian_of_linear_residual(mesh, fields, paths):
     space = FunctionSpace(mesh, [Field(*f) for f in fields], bcs=[DirichletBC("u", "xmin",
                                                                               value=0.7)])
     form = Form(space, _linear_residual, _linear_jacobian)
-    mat = space.create_matrix()
+    mat = _local_first(space.create_matrix())
     zero = space.create_global_vec()
     zero.zeroEntries()
     du = _state(space, 3)
@@ -445,7 +471,7 @@ def test_jacobian_skipping_unread_inputs(mesh, case, paths):
                                      else (False, False, True, True, False))
     assert kernel_reads(res)[:2] == (True, True)
     form = Form(space, res, jac, aux=aux)
-    mat = space.create_matrix()
+    mat = _local_first(space.create_matrix())
     zero = space.create_global_vec()
     zero.zeroEntries()
     du = _state(space, 5)
@@ -475,7 +501,7 @@ def test_csr_maps_of_constrained_and_ghost_dofs(mesh):
     """The per-dof maps: Dirichlet dofs are neither rows nor columns, owned dofs are rows and
     diagonal-block columns, ghost dofs ghost rows and off-diagonal-block columns."""
     space, form, _ = _case("vector_dirichlet", mesh)
-    mat = space.create_matrix()
+    mat = _local_first(space.create_matrix())
     form.assemble_jacobian(_state(space), mat)
     maps = assembly._CSRMaps.of(mat)
     assert maps is not None

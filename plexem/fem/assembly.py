@@ -10,9 +10,12 @@ Jacobians go into the matrix in one of two ways.  The first assembly into a matr
 fixes its nonzero pattern), and every assembly into a matrix type other than seqaij/mpiaij,
 calls MatSetValuesLocal from compiled code per element.  Later assemblies into seqaij/mpiaij
 add the element matrices of the rows this rank owns straight into the CSR value arrays of
-the matrix (finding each entry's position in the pattern), which costs a fraction of the
-generic insertion; rows of ghost dofs still go through MatSetValuesLocal.  If an entry is
-not in the pattern, that assembly is redone through MatSetValuesLocal.
+the matrix, through a map from each element entry to its position in the pattern (built at
+the first such assembly), which costs a fraction of the generic insertion; rows of ghost
+dofs still go through MatSetValuesLocal.  The seqaij/mpiaij matrices of
+FunctionSpace.create_matrix hold every element coupling from the start, so they take the
+direct path from their first assembly.  If an entry is not in the pattern, that assembly is
+redone through MatSetValuesLocal.
 """
 
 import contextlib
@@ -24,7 +27,7 @@ from plexem.fem import loops
 from plexem.fem.codegen import specialise
 from plexem.fem.geometry import cell_geometry, face_geometry
 from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
-from plexem.fem.space import FRAMES_KEY
+from plexem.fem.space import ELEMENT_PATTERN_KEY, FRAMES_KEY
 from plexem.petsc import CSRArrays, aij_blocks, init, nonzero_state
 
 PETSc = init()
@@ -370,13 +373,18 @@ class _CSRMaps:
     @classmethod
     def of(cls, mat):
         """The maps of ``mat`` if it can be assembled into directly, else None: its type is
-        seqaij/mpiaij, it was assembled before through MatSetValuesLocal, and (mpiaij) its
-        off-diagonal block is still the one the maps were made for."""
+        seqaij/mpiaij, it was assembled before through MatSetValuesLocal or made by
+        FunctionSpace.create_matrix (which puts every element coupling in the pattern), and
+        (mpiaij) its off-diagonal block is still the one the maps were made for."""
         if mat.getType() not in cls.TYPES or not mat.assembled:
             return None
         maps = mat.getDict().get(cls.KEY)
         if maps is None:
-            return None
+            if not mat.getDict().get(ELEMENT_PATTERN_KEY):
+                return None
+            maps = cls(mat)
+            mat.getDict()[cls.KEY] = maps
+            return maps
         if maps.state != nonzero_state(mat):
             # The pattern changed since (e.g. other entries were added): maps again.
             maps = cls(mat)

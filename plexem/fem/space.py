@@ -30,6 +30,9 @@ FAMILIES = ("Q1", "P0")
 ORDERINGS = ("natural", "nested_dissection")
 # Key of (Cartesian matrix, P) in the PETSc dictionary of a matrix of a space with frames.
 FRAMES_KEY = "plexem.frames"
+# Set on the seqaij/mpiaij matrices of create_matrix, whose pattern holds every element
+# coupling from the start: the assembly loops may add into their CSR values at once.
+ELEMENT_PATTERN_KEY = "plexem.element_pattern"
 
 
 class Field:
@@ -466,6 +469,7 @@ class FunctionSpace:
             mat.setOption(PETSc.Mat.Option.NEW_NONZERO_LOCATION_ERR, False)
             mat.setLGMap(lgmap, lgmap)
             mat.setDM(dm)
+            mat.getDict()[ELEMENT_PATTERN_KEY] = True
         mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
         return mat
 
