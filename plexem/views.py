@@ -54,13 +54,14 @@ def _scratch_view(typingctx, buf, start, shape):
 
 
 def _indexed_view(arr, indices):
-    """(type, codegen) of arr[indices...] (integers in range, not negative) as a view
-    without the reference."""
+    """(type, codegen) of arr[indices...] (integers in range, not negative; none: the whole
+    array) as a view without the reference."""
     if not (isinstance(arr, types.Array) and arr.ndim > len(indices)
             and all(isinstance(i, types.Integer) for i in indices)):
         return None
     ndim = arr.ndim - len(indices)
-    view_type = arr.copy(ndim=ndim, layout="C" if arr.layout == "C" else "A")
+    layout = arr.layout if not indices else "C" if arr.layout == "C" else "A"
+    view_type = arr.copy(ndim=ndim, layout=layout)
 
     def codegen(context, builder, sig, args):
         src = make_array(sig.args[0])(context, builder, value=args[0])
@@ -93,17 +94,7 @@ def _unowned(typingctx, arr):
     """The array ``arr`` without its reference: for the arguments of a pointwise kernel that
     numba inlines into a loop, which it would otherwise increment and decrement at every
     quadrature point (call it inside the loop that uses ``arr``, so ``arr`` stays alive)."""
-    if not isinstance(arr, types.Array):
-        return None
-
-    def codegen(context, builder, sig, args):
-        src = make_array(sig.args[0])(context, builder, value=args[0])
-        view = make_array(sig.return_type)(context, builder)
-        populate_array(view, data=src.data, shape=src.shape, strides=src.strides,
-                       itemsize=src.itemsize, meminfo=None, parent=None)
-        return impl_ret_untracked(context, builder, sig.return_type, view._getvalue())
-
-    return arr(arr), codegen
+    return _indexed_view(arr, ())
 
 
 if intrinsic is not None:

@@ -396,12 +396,14 @@ _INSERT_CSR = """\
 
 # The end of every Jacobian element loop (at "# <insert element c>" or "... k>", the name of
 # the element index the ghost list records): the element's blocks go into the CSR values
-# (INSERT_CSR), or are expanded and added by MatSetValuesLocal.
+# (INSERT_CSR, INSERT_MAP; either sets ``missing`` and ``ghost_rows``), or are expanded and
+# added by MatSetValuesLocal.
 _INSERT_ELEMENT = """\
-        if mode == INSERT_MAP:
-            # <insert map>
-        elif mode == INSERT_CSR:
-            # <insert csr>
+        if mode == INSERT_CSR or mode == INSERT_MAP:
+            if mode == INSERT_MAP:
+                # <insert map>
+            else:
+                # <insert csr>
             if missing:
                 return MISSING
             if ghost_rows:
@@ -432,9 +434,10 @@ def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stri
 
 # Pasted likewise (at "# <insert map>"): the element's active blocks through the positions
 # of ``pos`` (row MAPROW: the loop's index into its cells), rows owned elsewhere skipped
-# there (-1) and listed for INSERT_GHOST.
+# there (-1) and flagged in ``ghost_rows`` for INSERT_GHOST.
 _INSERT_MAP = """\
             ghost_rows = False
+            missing = False  # the map holds every entry
             for jj in range(ndof):
                 if rowl[dofs[jj]] == ROW_GHOST:
                     ghost_rows = True
@@ -453,16 +456,19 @@ _INSERT_MAP = """\
                         a_d[p] += v
                     else:
                         a_o[-p - 2] += v
-            if ghost_rows:
-                ghost[out] = ELEMENT
-                out += 1
 """
+
+
+def _indented(snippet):
+    """A pasted snippet one level deeper (inside the CSR/map branch of _INSERT_ELEMENT)."""
+    return "".join("    " + line if line.strip() else line
+                   for line in snippet.splitlines(keepends=True))
 
 
 def complete_template(source):
     """A loop template with its shared pieces pasted in (this module's and plexem.fem.mixed's)."""
-    insert = _INSERT_ELEMENT.replace("            # <insert csr>\n", _INSERT_CSR)
-    insert = insert.replace("            # <insert map>\n", _INSERT_MAP)
+    insert = _INSERT_ELEMENT.replace("                # <insert csr>\n", _indented(_INSERT_CSR))
+    insert = insert.replace("                # <insert map>\n", _indented(_INSERT_MAP))
     # The element index the ghost list records, and the loop's index (the map's row).
     for element, index in (("c", "ci"), ("k", "k")):
         source = source.replace(f"        # <insert element {element}>\n",
