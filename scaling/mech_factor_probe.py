@@ -1,7 +1,8 @@
 """Cheaper factorisations of the mechanics Jacobian as GMRES preconditioners (a diagnostic,
 not a benchmark of record; scaling/README.md, "Session 9", has its figures):
 
-    python scaling/mech_factor_probe.py beam|cube [-shifts 1e3,1e4,1e6] [-blr 1e-4,1e-3]
+    python scaling/mech_factor_probe.py beam|cube [-shifts 1e3,1e4,1e6] [-blr 1e-4,1e-3] \
+        [-al 1e2,1e3,1e4]
 
 Solves the cantilever of bench_mech.py (110 x 11 x 11) or the 16^3 active cube, assembles
 the Jacobian J at the converged state and solves J x = b (b random) with GMRES (restart 30)
@@ -10,7 +11,15 @@ to 1e-8, preconditioned by MUMPS factorisations of
 - J (LU), and with block low-rank compression (``-blr``: CNTL(7) values, ICNTL(35) = 2);
 - sym(J) - |K|/s on the pressure diagonal (``-shifts``: the values of s, in kPa), by LDL^T:
   a quasi-definite matrix when the displacement block is positive definite, whose
-  symmetric factorisation needs no delayed pivots.
+  symmetric factorisation needs no delayed pivots;
+- the displacement block of the augmented-Lagrangian transform of J (``-al``: the values of
+  gamma, in kPa).  With J = [A B^T; B 0] (B the pressure rows; the pressure block is zero)
+  and W the inverse P0 pressure mass, [I gamma B^T W; 0 I] J = [A + gamma B^T W B, B^T;
+  B, 0] exactly, so J^-1 r = (T J)^-1 T r: the Newton iterates are those of J, unlike
+  ``-mech_augmented_lagrangian``, which changes the residual.  The block upper-triangular
+  preconditioner of T J with -W^-1/gamma for its Schur complement (exact as gamma grows)
+  needs one solve with A + gamma B^T W B, whose MUMPS factorisation (LDL^T of its symmetric
+  part, declared positive definite) has no pressure dofs and no zero pivots.
 
 Printed per preconditioner: set-up seconds, MUMPS' flop estimate (RINFOG(3)), entries in
 the factors (INFOG(29)), delayed pivots (INFOG(13)), GMRES iterations to 1e-4 and 1e-8,
@@ -98,6 +107,88 @@ def solve(jac, pmat, factor, rhs, label, mumps):
     ksp.destroy()
 
 
+class AugmentedLagrangianPC:
+    """petsc4py Python PC: y = P^-1 T r, P = [A_g B^T; 0 -W^-1/gamma] (module doc)."""
+
+    def __init__(self, jac, is_u, is_p, volumes, gamma):
+        self.is_u, self.is_p, self.gamma = is_u, is_p, gamma
+        self.b_rows = jac.createSubMatrix(is_p, is_u)
+        self.b_cols = jac.createSubMatrix(is_u, is_p)
+        sub = volumes.getSubVector(is_p)
+        self.w = sub.copy()
+        volumes.restoreSubVector(is_p, sub)
+        self.w.reciprocal()
+        wmat = PETSc.Mat().createAIJ((self.w.getSizes(), self.w.getSizes()), nnz=(1, 0))
+        wmat.setUp()
+        wmat.setDiagonal(self.w)
+        wmat.assemble()
+        block = jac.createSubMatrix(is_u, is_u)
+        block.axpy(gamma, wmat.PtAP(self.b_rows))
+        transpose = block.copy()
+        transpose.transpose()
+        block.axpy(1.0, transpose)
+        block.scale(0.5)
+        block.setOption(PETSc.Mat.Option.SPD, True)
+        self.ksp = PETSc.KSP().create()
+        self.ksp.setOperators(block)
+        self.ksp.setType("preonly")
+        pc = self.ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        t = time.perf_counter()
+        pc.setUp()
+        self.setup = time.perf_counter() - t
+        self.factor = pc.getFactorMatrix()
+        self.ru, self.u = block.createVecs()
+        self.p = self.w.duplicate()
+
+    def apply(self, pc, r, y):
+        ru, rp = r.getSubVector(self.is_u), r.getSubVector(self.is_p)
+        self.p.pointwiseMult(self.w, rp)
+        self.b_rows.multTranspose(self.p, self.ru)  # T r: r_u + gamma B^T W r_p
+        self.ru.aypx(self.gamma, ru)
+        self.p.scale(-self.gamma)  # p = (-W^-1 / gamma)^-1 r_p
+        self.b_cols.mult(self.p, self.u)
+        self.ru.axpy(-1.0, self.u)
+        self.ksp.solve(self.ru, self.u)
+        r.restoreSubVector(self.is_u, ru)
+        r.restoreSubVector(self.is_p, rp)
+        for iset, part in ((self.is_u, self.u), (self.is_p, self.p)):
+            sub = y.getSubVector(iset)
+            part.copy(sub)
+            y.restoreSubVector(iset, sub)
+
+
+def solve_augmented(ms, jac, rhs, gamma):
+    """GMRES (right-preconditioned, restart 100) on jac with AugmentedLagrangianPC."""
+    ctx = AugmentedLagrangianPC(jac, ms.is_displacement, ms.is_pressure,
+                                pressure_volumes(ms), gamma)
+    ksp = PETSc.KSP().create()
+    ksp.setOperators(jac)
+    ksp.setType("gmres")
+    ksp.setGMRESRestart(100)
+    ksp.setPCSide(PETSc.PC.Side.RIGHT)
+    ksp.setTolerances(rtol=1e-8, max_it=200)
+    pc = ksp.getPC()
+    pc.setType("python")
+    pc.setPythonContext(ctx)
+    norms = []
+    ksp.setMonitor(lambda k, it, r: norms.append(r))
+    x = rhs.duplicate()
+    t = time.perf_counter()
+    ksp.solve(rhs, x)
+    seconds = time.perf_counter() - t
+    f = ctx.factor
+    its = [next((i for i, r in enumerate(norms) if r < tol * norms[0]), None)
+           for tol in (1e-4, 1e-8)]
+    PETSc.Sys.Print(f"augmented Lagrangian gamma {gamma:g}, LDL^T of the displacement block: "
+                    f"set-up {ctx.setup:.3f} s, {f.getMumpsRinfog(3):.3g} flops, "
+                    f"{f.getMumpsInfog(29)} entries, {f.getMumpsInfog(13)} delayed pivots, "
+                    f"GMRES {its[0]} / {its[1]} iterations to 1e-4 / 1e-8, "
+                    f"{seconds / max(len(norms), 1):.4f} s per iteration")
+    ksp.destroy()
+
+
 def main():
     which = sys.argv[1] if len(sys.argv) > 1 and not sys.argv[1].startswith("-") else "beam"
     if which not in ("beam", "cube"):
@@ -106,6 +197,7 @@ def main():
         raise SystemExit("mech_factor_probe.py runs on one rank")
     shifts = options.get_real_list("shifts", [1e3, 1e4, 1e6])
     blr = options.get_real_list("blr", [])
+    gammas = options.get_real_list("al", [])
     ms = converged_solver(which)
     jac = ms.matrix
     ms.form.assemble_jacobian(ms.solution, jac)
@@ -115,6 +207,8 @@ def main():
     for tol in blr:
         solve(jac, jac, "lu", rhs, f"BLR LU of J, CNTL(7) {tol:g}",
               {"icntl_35": 2, "cntl_7": tol})
+    for gamma in gammas:
+        solve_augmented(ms, jac, rhs, gamma)
     transpose = jac.copy()
     transpose.transpose()
     sym = jac.copy()
