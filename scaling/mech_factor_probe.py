@@ -70,6 +70,24 @@ def pressure_volumes(ms):
     return gvec
 
 
+def monitored_solve(ksp, rhs):
+    """Solve with ``ksp``; returns the solution, the residual norms it monitored and the
+    seconds the solve took."""
+    norms = []
+    ksp.setMonitor(lambda k, it, r: norms.append(r))
+    x = rhs.duplicate()
+    t = time.perf_counter()
+    ksp.solve(rhs, x)
+    return x, norms, time.perf_counter() - t
+
+
+def iterations_to(norms, tols=(1e-4, 1e-8)):
+    """The first iteration whose residual norm is below tol times the first, per tol
+    (None: never)."""
+    return [next((i for i, r in enumerate(norms) if r < tol * norms[0]), None)
+            for tol in tols]
+
+
 def solve(jac, pmat, factor, rhs, label, mumps):
     """GMRES on jac preconditioned by MUMPS' ``factor`` of pmat under the MUMPS options
     ``mumps`` (name -> value, without -mat_mumps_); prints the statistics."""
@@ -88,21 +106,14 @@ def solve(jac, pmat, factor, rhs, label, mumps):
     pc.setUp()
     setup = time.perf_counter() - t
     f = pc.getFactorMatrix()
-    norms = []
-    ksp.setMonitor(lambda k, it, r: norms.append(r))
-    x = rhs.duplicate()
-    t = time.perf_counter()
-    ksp.solve(rhs, x)
-    seconds = time.perf_counter() - t
+    _, norms, seconds = monitored_solve(ksp, rhs)
     for key in mumps:
         opts.delValue(f"-mat_mumps_{key}")
-
-    def its(tol):
-        return next((i for i, r in enumerate(norms) if r < tol * norms[0]), None)
+    its = iterations_to(norms)
 
     PETSc.Sys.Print(f"{label}: set-up {setup:.3f} s, {f.getMumpsRinfog(3):.3g} flops, "
                     f"{f.getMumpsInfog(29)} entries, {f.getMumpsInfog(13)} delayed pivots, "
-                    f"GMRES {its(1e-4)} / {its(1e-8)} iterations to 1e-4 / 1e-8, "
+                    f"GMRES {its[0]} / {its[1]} iterations to 1e-4 / 1e-8, "
                     f"{seconds / max(len(norms), 1):.4f} s per iteration")
     ksp.destroy()
 
@@ -172,15 +183,9 @@ def solve_augmented(ms, jac, rhs, gamma):
     pc = ksp.getPC()
     pc.setType("python")
     pc.setPythonContext(ctx)
-    norms = []
-    ksp.setMonitor(lambda k, it, r: norms.append(r))
-    x = rhs.duplicate()
-    t = time.perf_counter()
-    ksp.solve(rhs, x)
-    seconds = time.perf_counter() - t
+    _, norms, seconds = monitored_solve(ksp, rhs)
     f = ctx.factor
-    its = [next((i for i, r in enumerate(norms) if r < tol * norms[0]), None)
-           for tol in (1e-4, 1e-8)]
+    its = iterations_to(norms)
     PETSc.Sys.Print(f"augmented Lagrangian gamma {gamma:g}, LDL^T of the displacement block: "
                     f"set-up {ctx.setup:.3f} s, {f.getMumpsRinfog(3):.3g} flops, "
                     f"{f.getMumpsInfog(29)} entries, {f.getMumpsInfog(13)} delayed pivots, "

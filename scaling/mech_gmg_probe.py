@@ -42,7 +42,12 @@ from plexem.petsc import init
 
 PETSc = init(sys.argv)
 
-from mech_factor_probe import converged_solver, pressure_volumes  # noqa: E402
+from mech_factor_probe import (  # noqa: E402
+    converged_solver,
+    iterations_to,
+    monitored_solve,
+    pressure_volumes,
+)
 
 from plexem import options  # noqa: E402
 from plexem.mesh.build import create_box  # noqa: E402
@@ -273,17 +278,11 @@ def main():
     t = time.perf_counter()
     ksp.setUp()
     setup = time.perf_counter() - t
-    norms = []
-    ksp.setMonitor(lambda k, it, r: norms.append(r))
-    x = rhs.duplicate()
-    t = time.perf_counter()
-    ksp.solve(trhs, x)
-    seconds = time.perf_counter() - t
+    x, norms, seconds = monitored_solve(ksp, trhs)
     res = rhs.duplicate()
     jac.mult(x, res)
     res.aypx(-1.0, rhs)
-    its = [next((i for i, r in enumerate(norms) if r < tol * norms[0]), None)
-           for tol in (1e-4, 1e-8)]
+    its = iterations_to(norms)
     PETSc.Sys.Print(f"{which}, {nlev} levels {[lv.size for lv in levels]}, gamma {gamma:g}: "
                     f"set-up {setup:.2f} s, FGMRES {its[0]} / {its[1]} iterations to 1e-4 / "
                     f"1e-8, {seconds / max(len(norms) - 1, 1):.3f} s per iteration, true "
