@@ -1,12 +1,15 @@
 """Where the mechanics Jacobian's time goes (a probe, not a benchmark of record).
 
     python scaling/mech_jacobian_probe.py beam|cube [-mech_dof_ordering nested_dissection]
+    mpirun -n 2 python scaling/mech_jacobian_probe.py beam|cube
 
 Solves the cantilever of bench_mech.py (110 x 11 x 11) or the 16^3 active cube, then times
 at the converged state: Form.assemble_jacobian and the residual (minimum / median of 7),
 the pointwise tangent and stress alone over as many random points, the compiled cell loop
 with and without insertion (every row marked constrained), and the cells traversed in
 natural and in nested-dissection order.  scaling/README.md, "Session 8", has its figures.
+On several ranks only the first two (every rank timed between barriers: the slowest
+counts), "Session 11".
 """
 
 import sys
@@ -31,23 +34,30 @@ u = ms.solution
 mat = ms.matrix
 
 
+comm = PETSc.COMM_WORLD.tompi4py()
+
+
 def best(f, k=7):
     ts = []
     for _ in range(k):
+        comm.Barrier()
         t = time.perf_counter()
         f()
+        comm.Barrier()
         ts.append(time.perf_counter() - t)
     return min(ts), np.median(ts)
 
 
-print(
-    "jacobian (assemble_jacobian) min/median ms:",
+PETSc.Sys.Print(
+    f"{comm.size} rank(s): jacobian (assemble_jacobian) min/median ms:",
     [round(x * 1e3, 1) for x in best(lambda: form.assemble_jacobian(u, mat))],
 )
-print(
+PETSc.Sys.Print(
     "residual min/median ms:",
     [round(x * 1e3, 1) for x in best(lambda: form.assemble_residual(u, ms.residual_vec))],
 )
+if comm.size > 1:
+    sys.exit(0)
 kern = ms.stress_jacobian
 kres = ms.stress_residual
 npts = mesh.num_cells * 8
