@@ -11,7 +11,8 @@ preconditioned by PCMG built from PETSc's own pieces, on one rank:
   11, 55 x 6 x 6, 28 x 3 x 3, which are not nested), with the same boundary conditions;
 - interpolation: trilinear for the Q1 displacement (a fine vertex takes the values of the
   coarse cell it lies in), injection for the P0 pressure (a fine cell takes the value of
-  the coarse cell holding its centroid); Galerkin coarse operators (``-g_pc_mg_galerkin``);
+  the coarse cell holding its centroid), checked on a trilinear field it must reproduce;
+  Galerkin coarse operators (``-g_pc_mg_galerkin``);
 - smoothers: PCASM with one subdomain per cell of the level's mesh (its 8 vertices'
   displacement dofs and its pressure: the classical cell-Vanka patch of Q1/P0), each
   solved exactly (``-g_mg_levels_sub_pc_type svd``: PETSc's own LU meets the zero pressure
@@ -141,6 +142,32 @@ def interpolation(fine, coarse):
                                  csr=(ia, cols.astype(PETSc.IntType), vals))
 
 
+# Trilinear displacement fields that vanish where each problem constrains them (the cube's
+# rollers: u_x at x = 0, u_y at y = 0, u_z at z = 0; the cantilever: u at x = 0).
+TRILINEAR = {
+    "cube": lambda x, y, z: (x * (1 + 2 * y), y * (3 - z), z * (1 + x)),
+    "beam": lambda x, y, z: (x * (1 + 2 * y), x * (3 - z), x * (1 + y * z)),
+}
+
+
+def interpolation_error(which, fine, coarse, interp):
+    """max |P u_c - u_f| over the free displacement dofs of TRILINEAR[which]: 0 up to
+    rounding for a correct interpolation."""
+    def nodal(level):
+        field = np.stack(TRILINEAR[which](*level.mesh.coordinates.T), axis=1)
+        vec = PETSc.Vec().createSeq(level.size)
+        vec.zeroEntries()
+        free = level.displacement >= 0
+        vec.setValues(level.displacement[free].astype(PETSc.IntType), field[free])
+        vec.assemble()
+        return vec, level.displacement[free]
+    uc, _ = nodal(coarse)
+    uf, rows = nodal(fine)
+    out = uf.duplicate()
+    interp.mult(uc, out)
+    return float(np.abs((out - uf).getArray()[rows]).max())
+
+
 def augmented(ms, jac, rhs, gamma):
     """(T J, T b) of the module doc."""
     isp = ms.is_pressure
@@ -268,7 +295,11 @@ def main():
     pc.setType("mg")
     pc.setMGLevels(nlev)
     for i in range(nlev - 1):  # PCMG's level nlev - 1 is the finest
-        pc.setMGInterpolation(nlev - 1 - i, interpolation(levels[i], levels[i + 1]))
+        interp = interpolation(levels[i], levels[i + 1])
+        PETSc.Sys.Print(f"interpolation {levels[i + 1].size} -> {levels[i].size} dofs: error "
+                        f"{interpolation_error(which, levels[i], levels[i + 1], interp):.1e} on a "
+                        "trilinear field")
+        pc.setMGInterpolation(nlev - 1 - i, interp)
     ksp.setFromOptions()
     for i, level in enumerate(levels[:-1]):
         smoother = pc.getMGSmoother(nlev - 1 - i).getPC()
