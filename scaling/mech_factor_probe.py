@@ -70,6 +70,21 @@ def pressure_volumes(ms):
     return gvec
 
 
+def inverse_pressure_mass(ms):
+    """W, the inverse of the P0 pressure mass (diagonal: 1 / |K|) on the pressure dofs, as a
+    Vec and as a diagonal AIJ matrix."""
+    volumes = pressure_volumes(ms)
+    sub = volumes.getSubVector(ms.is_pressure)
+    w = sub.copy()
+    volumes.restoreSubVector(ms.is_pressure, sub)
+    w.reciprocal()
+    wmat = PETSc.Mat().createAIJ((w.getSizes(), w.getSizes()), nnz=(1, 0))
+    wmat.setUp()
+    wmat.setDiagonal(w)
+    wmat.assemble()
+    return w, wmat
+
+
 def monitored_solve(ksp, rhs):
     """Solve with ``ksp``; returns the solution, the residual norms it monitored and the
     seconds the solve took."""
@@ -121,18 +136,12 @@ def solve(jac, pmat, factor, rhs, label, mumps):
 class AugmentedLagrangianPC:
     """petsc4py Python PC: y = P^-1 T r, P = [A_g B^T; 0 -W^-1/gamma] (module doc)."""
 
-    def __init__(self, jac, is_u, is_p, volumes, gamma):
+    def __init__(self, ms, jac, gamma):
+        is_u, is_p = ms.is_displacement, ms.is_pressure
         self.is_u, self.is_p, self.gamma = is_u, is_p, gamma
         self.b_rows = jac.createSubMatrix(is_p, is_u)
         self.b_cols = jac.createSubMatrix(is_u, is_p)
-        sub = volumes.getSubVector(is_p)
-        self.w = sub.copy()
-        volumes.restoreSubVector(is_p, sub)
-        self.w.reciprocal()
-        wmat = PETSc.Mat().createAIJ((self.w.getSizes(), self.w.getSizes()), nnz=(1, 0))
-        wmat.setUp()
-        wmat.setDiagonal(self.w)
-        wmat.assemble()
+        self.w, wmat = inverse_pressure_mass(ms)
         block = jac.createSubMatrix(is_u, is_u)
         block.axpy(gamma, wmat.PtAP(self.b_rows))
         transpose = block.copy()
@@ -172,8 +181,7 @@ class AugmentedLagrangianPC:
 
 def solve_augmented(ms, jac, rhs, gamma):
     """GMRES (right-preconditioned, restart 100) on jac with AugmentedLagrangianPC."""
-    ctx = AugmentedLagrangianPC(jac, ms.is_displacement, ms.is_pressure,
-                                pressure_volumes(ms), gamma)
+    ctx = AugmentedLagrangianPC(ms, jac, gamma)
     ksp = PETSc.KSP().create()
     ksp.setOperators(jac)
     ksp.setType("gmres")

@@ -45,9 +45,9 @@ PETSc = init(sys.argv)
 
 from mech_factor_probe import (  # noqa: E402
     converged_solver,
+    inverse_pressure_mass,
     iterations_to,
     monitored_solve,
-    pressure_volumes,
 )
 
 from plexem import options  # noqa: E402
@@ -172,13 +172,7 @@ def augmented(ms, jac, rhs, gamma):
     """(T J, T b) of the module doc."""
     isp = ms.is_pressure
     rows = jac.createSubMatrix(isp, PETSc.IS().createStride(jac.getSize()[0], 0, 1))
-    sub = pressure_volumes(ms).getSubVector(isp)
-    w = sub.copy()
-    w.reciprocal()
-    wmat = PETSc.Mat().createAIJ((w.getSizes(), w.getSizes()), nnz=(1, 0))
-    wmat.setUp()
-    wmat.setDiagonal(w)
-    wmat.assemble()
+    w, wmat = inverse_pressure_mass(ms)
     out = jac.copy()
     out.axpy(gamma, wmat.PtAP(rows), structure=PETSc.Mat.Structure.SUBSET_NONZERO_PATTERN)
     bp = rhs.getSubVector(isp)
