@@ -4,6 +4,16 @@ Every experiment is an options file: values are read here with their defaults an
 (the error names the option and what was expected).  ``unused_options`` asks PETSc which
 options nobody read (PetscOptionsLeftGet, through ctypes), so a misspelt option is an error
 instead of a silently ignored setting.
+
+The check runs before the work, not only after it (the CLI turns this on with
+``early_checks``): every solver registers its options prefix when it is created
+(``register_prefix``); before the first solve or time step of any solver,
+``check_before_solve`` rejects every unused option outside the registered prefixes (the
+experiment and the solvers have read theirs by then); once a solver has done a Newton
+iteration or a linear solve, ``check_after_solve`` rejects the unused options under its
+prefix (PETSc reads some of them only when it sets the solver up at its first solve: block
+Jacobi's sub-solvers, fieldsplit's, multigrid levels').  An experiment that creates a
+solver only after another one has solved registers that solver's prefix first.
 """
 
 import ctypes
@@ -128,9 +138,78 @@ def unused_options():
     return [o for o in out if o not in ignore and not o.startswith("log_view")]
 
 
-def check_unused():
-    """Raise OptionError if some option was set but no solver or experiment read it."""
-    left = unused_options()
+_prefixes = set()  # options prefixes of the solvers created so far
+_checked = set()  # prefixes whose options were checked after a first solve
+_early = [False, False]  # [checks on, the options outside the prefixes checked]
+
+
+def register_prefix(prefix):
+    """Declare ``prefix`` (``"ep_"``) a solver's: its options may stay unread until that
+    solver's first solve, so check_before_solve leaves them to check_after_solve."""
+    _prefixes.add(prefix.lower())
+
+
+def early_checks(enabled=True):
+    """Turn the checks of check_before_solve / check_after_solve on (the CLI) or off (the
+    default: library use, tests and scripts that set options for several purposes)."""
+    _early[0] = bool(enabled)
+    _early[1] = False
+    _checked.clear()
+
+
+def _mpi(comm):
+    if comm is None:
+        return None
+    return comm.tompi4py() if hasattr(comm, "tompi4py") else comm
+
+
+def _unread_everywhere(names, comm):
+    """The names unread on every rank of ``comm`` (an option one rank read is used), in
+    the order of the first rank: every rank then raises, or none does."""
+    comm = _mpi(comm)
+    if comm is None or comm.size == 1:
+        return names
+    common = set.intersection(*map(set, comm.allgather(names)))
+    return [o for o in names if o in common]
+
+
+def _raise_unused(left):
+    raise OptionError("unknown or unused option(s): " + ", ".join("-" + o for o in left)
+                      + " (misspelt, wrong prefix, or not used by this experiment)")
+
+
+def check_before_solve(comm=None):
+    """Before a solver's first solve or time step (once per run): raise OptionError for the
+    unused options under no registered prefix.  Collective on ``comm``."""
+    if not _early[0] or _early[1]:
+        return
+    left = [o for o in unused_options() if not o.lower().startswith(tuple(_prefixes))]
+    left = _unread_everywhere(left, comm)
+    _early[1] = True
     if left:
-        raise OptionError("unknown or unused option(s): " + ", ".join("-" + o for o in left)
-                          + " (misspelt, wrong prefix, or not used by this experiment)")
+        _raise_unused(left)
+
+
+def check_after_solve(prefix, comm=None, read_at_end=()):
+    """After the first solve of the solver of ``prefix`` (the first one that set its linear
+    solver up): raise OptionError for the unused options under ``prefix``, except
+    ``read_at_end`` (names without the prefix that PETSc reads only when the enclosing
+    solve ends, e.g. ``ts_view`` after a time step).  Collective on ``comm``."""
+    prefix = prefix.lower()
+    if not _early[0] or prefix in _checked:
+        return
+    later = {prefix + name for name in read_at_end}
+    left = [o for o in unused_options() if o.lower().startswith(prefix)
+            and o.lower() not in later]
+    left = _unread_everywhere(left, comm)
+    _checked.add(prefix)
+    if left:
+        _raise_unused(left)
+
+
+def check_unused(comm=None):
+    """Raise OptionError if some option was set but no solver or experiment read it (on
+    any rank of ``comm``)."""
+    left = _unread_everywhere(unused_options(), comm)
+    if left:
+        _raise_unused(left)

@@ -124,6 +124,7 @@ def make_ts():
     """The TS of prefix -cell_ on COMM_SELF, configured from the options database."""
     from petsc4py import PETSc
 
+    options.register_prefix(PREFIX)
     for k, v in TS_DEFAULTS.items():
         options.set_default(PREFIX + k, v)
     ts = PETSc.TS().create(comm=PETSc.COMM_SELF)
@@ -190,6 +191,12 @@ def integrate(temperature, kk, ka, pulses):
     ts.setRHSFunction(rhs_function, u.duplicate())
     rec = _Recorder(int(math.ceil(tmax / dt)) + 2)
     ts.setMonitor(rec)
+
+    def after_step(ts):
+        # PETSc has read the TS's options after one step, but for -ts_view*, read at the end.
+        options.check_after_solve(PREFIX, read_at_end=("ts_view", "ts_view_solution"))
+
+    ts.setPostStep(after_step)
     ts.setTime(0.0)
     ts.setSolution(u)
     ts.solve(u)
@@ -375,11 +382,17 @@ def run(output_dir, comm):
     if not pulses and comm.rank == 0:
         print("[single_cell] note: no -stimuli: the cell stays at rest", flush=True)
 
-    summary = None
+    options.check_before_solve(comm)
+    summary = error = None
     if comm.rank == 0:
-        summary = _solve_all(output_dir, comm, kk, ka, kvals, avals, temperature,
-                             temperatures, threshold, stride, pulses)
-    summary = comm.bcast(summary)
+        try:
+            summary = _solve_all(output_dir, comm, kk, ka, kvals, avals, temperature,
+                                 temperatures, threshold, stride, pulses)
+        except options.OptionError as exc:  # the -cell_ options' check after a first step
+            error = str(exc)
+    summary, error = comm.bcast((summary, error))
+    if error:
+        raise options.OptionError(error)
     write_summary(output_dir, summary, comm)
     return summary
 

@@ -349,6 +349,7 @@ class EPSolver:
         self.mesh = mesh
         self.reactions = bool(reactions)
         self.prefix = prefix
+        options.register_prefix(prefix)
         self.space = FunctionSpace(mesh, [Field(f, "Q1", 1) for f in FIELDS], name="ep")
         self.vspace = FunctionSpace(mesh, [Field("v", "Q1", 1)], name="ep_v")
         self.karma = KARMA.array(karma or KARMA.defaults)
@@ -861,6 +862,7 @@ class EPSolver:
         ts.setPostStep(self._post_step)
         ts.setErrorIfStepFails(False)
         self._stepping = True
+        options.check_before_solve(self.mesh.comm)
         try:
             ts.solve(self.state)
         finally:
@@ -879,6 +881,11 @@ class EPSolver:
         snes = ts.getSNES()
         self.newton_its.append(snes.getIterationNumber())
         self.ksp_its.append(snes.getLinearSolveIterations())
+        if self.newton_its[-1] > 0:
+            # The first step with a Newton iteration set the linear solver up; -ts_view and
+            # -ts_view_solution are read only when the whole run ends.
+            options.check_after_solve(self.prefix, self.mesh.comm,
+                                      read_at_end=("ts_view", "ts_view_solution"))
         state = self.state.getArray(readonly=True)
         if not np.all(np.isfinite(state)):
             bad = self.mesh.comm.allreduce(1)

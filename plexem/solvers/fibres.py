@@ -136,6 +136,7 @@ def lumped_projection(mesh, kernel, aux):
 
 def _solve(mat, rhs, prefix, comm):
     """Solve mat x = rhs with the KSP of ``prefix``; returns (x, iterations)."""
+    options.register_prefix(prefix)
     for key, val in KSP_DEFAULTS.items():
         options.set_default(prefix + key, val)
     if mat.getSize()[0] == 0:  # every dof constrained (one cell through the wall, Q1)
@@ -146,7 +147,9 @@ def _solve(mat, rhs, prefix, comm):
     ksp.setFromOptions()
     x = rhs.duplicate()
     x.zeroEntries()
+    options.check_before_solve(comm)
     ksp.solve(rhs, x)
+    options.check_after_solve(prefix, comm)
     reason = ksp.getConvergedReason()
     its = ksp.getIterationNumber()
     ksp.destroy()

@@ -5,6 +5,7 @@ command line always wins.  A diverged solve raises SolverDivergedError with the 
 the residual history, instead of returning a wrong answer.
 """
 
+from plexem import options
 from plexem.options import set_default
 from plexem.petsc import init
 
@@ -26,6 +27,7 @@ class NonlinearSolver:
             raise ValueError(f"options prefix must end with '_', got '{prefix}'")
         self.form = form
         self.prefix = prefix
+        options.register_prefix(prefix)
         space = form.space
         for key, val in (defaults or {}).items():
             set_default(prefix + key, val)
@@ -52,7 +54,12 @@ class NonlinearSolver:
 
     def solve(self, u, where=""):
         """Solve in place from the initial guess u; raise SolverDivergedError on failure."""
+        comm = self.snes.getComm()
+        options.check_before_solve(comm)
         self.snes.solve(None, u)
+        if self.snes.getIterationNumber() > 0 or self.snes.getLinearSolveIterations() > 0:
+            # A Newton iteration set the linear solver up: PETSc has read all its options.
+            options.check_after_solve(self.prefix, comm)
         reason = self.snes.getConvergedReason()
         hist = self.snes.getConvergenceHistory()[0]
         self.history = list(hist)
