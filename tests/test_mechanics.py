@@ -694,20 +694,23 @@ def test_fieldsplit_with_augmented_lagrangian_and_pressure_mass_agrees_with_dire
 
 
 def test_cantilever_tip_converges_under_refinement(tmp_path):
-    """The community cantilever (run/beam.opts, Guccione, follower pressure 0.004 kPa on
-    z = 0) at 20x2x2, 40x4x4 and 80x8x8 cells: the beam bends up (+z), stays symmetric in
-    y, and the tip position's change falls with refinement (measured 0.102 then 0.034 mm;
-    the 10x1x1 mesh is pre-asymptotic: Q1/P0 in bending)."""
+    """The cantilever of Land et al. (2015), problem 1, as run/beam.opts ships it (Guccione,
+    follower pressure 0.004 kPa on z = 0; 20x2x2, 40x4x4 and 80x8x8 cells): the beam bends
+    up (+z), stays symmetric in y, the tip position's change falls with refinement, and the
+    finest tip height is within the spread of the benchmark's published solutions (about
+    4.1 to 4.2 mm)."""
     from helpers import run_plexem, summary
 
     out = tmp_path / "beam"
-    proc = run_plexem(["-options_file", "run/beam.opts", "-output_dir", str(out),
-                       "-mesh_box_faces", "20,2,2", "-beam_refinements", "3"])
+    proc = run_plexem(["-options_file", "run/beam.opts", "-output_dir", str(out)])
     assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
-    tips = np.array(summary(out)["tip_positions"])
+    s = summary(out)
+    tips = np.array(s["tip_positions"])
+    assert len(tips) == 3 and s["dofs"][0] < s["dofs"][1] < s["dofs"][2]
     assert (tips[:, 2] > 3.5).all() and np.abs(tips[:, 1] - 0.5).max() < 1e-10
     steps = np.linalg.norm(np.diff(tips, axis=0), axis=1)
     assert steps[1] < 0.5 * steps[0], tips
+    assert 4.1 < tips[-1, 2] < 4.2, tips
     assert (out / "beam.xdmf").exists()
 
 

@@ -1,12 +1,15 @@
-"""The community cardiac-mechanics cantilever (Land et al. 2015, problem 2): a 10 x 1 x 1 mm
-beam clamped at x = 0, transversely isotropic Guccione law (C = 2 kPa, bf = 8, bt = 2,
-bfs = 4), fibres along x, fully incompressible, a follower pressure of 0.004 kPa on the
-face z = 0 (it pushes along -N = +z: the beam bends up).
+"""The community cardiac-mechanics cantilever (Land et al. 2015, problem 1, the deformation
+of a beam): a 10 x 1 x 1 mm beam clamped at x = 0, transversely isotropic Guccione law
+(C = 2 kPa, bf = 8, bt = 2, bfs = 4), fibres along x, fully incompressible, a follower
+pressure of 0.004 kPa on the face z = 0 (it pushes along -N = +z: the beam bends up).  The
+benchmark's answer is the deformed position of the point (10, 0.5, 1), above all its z.
 
-Refined -beam_refinements times from -mesh_box_faces; at each level the deformed position
-of the point (10, 0.5, 1) goes to summary.json (``tip_position``, one per level, the finest
-last), with Newton iterations and dofs; the finest fields to beam.xdmf.  Options from
-run/beam.opts.
+-beam_refinements levels, each halving the cells of the last, from -mesh_box_faces (every
+level is solved afresh); at each level the deformed position of (10, 0.5, 1) goes to
+summary.json (``tip_positions``, one per level; ``tip_position``, the finest's), with Newton
+iterations and dofs; the finest fields to beam.xdmf.  Q1/P0 is stiff in bending on coarse
+meshes: run/beam.opts's default mesh is fine enough for the benchmark's answer, and coarser
+ones (-mesh_box_faces 10,1,1) are for quick checks.
 """
 
 import numpy as np
