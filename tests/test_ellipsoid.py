@@ -13,13 +13,16 @@ from plexem.mesh.build import create_box
 from plexem.mesh.core import MeshError, stratum
 from plexem.mesh.ellipsoid import (
     ELLIPSOID_LABELS,
+    GENERATOR,
     PAPER_SIZES,
     EllipsoidShell,
     cavity_volume,
     create_ellipsoid,
+    ellipsoid_arrays,
     preset,
     require_ventricle_labels,
 )
+from plexem.mesh.identity import coordinate_checksum
 from plexem.mesh.options import mesh_from_options
 from plexem.mesh.quality import cell_quality, quality_report
 from plexem.options import OptionError
@@ -109,6 +112,41 @@ def test_paper_coarse_preset_has_about_the_papers_cells(paper):
     assert paper.shell.size == PAPER_SIZES["coarse"]
 
 
+# -- reproducibility ----------------------------------------------------------------------
+# The checksum of the benchmark preset at size 3 mm (352 cells) as construction version
+# "o-grid 2" builds it (plexem.mesh.identity).  A change of construction must bump the
+# version in GENERATOR and this value; anything else changing it is a reproducibility bug.
+SMALL_PRESET = dict(name="benchmark", size=3.0)
+SMALL_PRESET_CHECKSUM = "fbeea2a22a2bc0465fd21cf6e840f85d23dec471e02b0844c309b43651d114f7"
+
+
+def test_small_preset_checksum():
+    assert GENERATOR == "plexem.mesh.ellipsoid o-grid 2"
+    shell = preset(SMALL_PRESET["name"], size=SMALL_PRESET["size"])
+    points, hexes, _ = ellipsoid_arrays(shell)
+    assert (len(hexes), len(points)) == (352, 555)
+    assert coordinate_checksum(points) == SMALL_PRESET_CHECKSUM
+
+
+@pytest.mark.parallel
+def test_identity_is_the_same_on_any_number_of_ranks(paper):
+    from petsc4py import PETSc
+
+    # The coarse paper ventricle distributed here, and built again on this rank alone.
+    serial = create_ellipsoid(preset("paper"), comm=PETSc.COMM_SELF)
+    ident = paper.identity()
+    assert ident == serial.identity()
+    assert ident["generator"] == GENERATOR
+    assert (ident["cells"], ident["vertices"]) == (paper.num_global_cells,
+                                                    paper.num_global_vertices)
+    # The checksum ignores the order of the vertices, and sees a moved one.
+    x = serial.coordinates
+    assert coordinate_checksum(x[::-1]) == ident["checksum"]
+    moved = x.copy()
+    moved[0, 0] += 1e-8
+    assert coordinate_checksum(moved) != ident["checksum"]
+
+
 # -- labels -------------------------------------------------------------------------------
 @pytest.mark.parallel
 def test_labels_cover_the_boundary_once(benchmark):
@@ -142,10 +180,15 @@ def test_quality_of_a_cube_and_a_sheared_cell():
 
 @pytest.mark.parallel
 @pytest.mark.parametrize("which", ["paper", "benchmark"])
-def test_presets_have_positive_scaled_jacobians(which, request):
+def test_presets_have_no_degenerate_cells(which, request):
     rep = quality_report(request.getfixturevalue(which))
-    assert 0 < rep["scaled_jacobian_min"] <= rep["scaled_jacobian_max"] <= 1 + 1e-12
-    assert 1 <= rep["aspect_ratio_min"] <= rep["aspect_ratio_max"]
+    # The O-grid's worst corners are those of its central block, where three cells share
+    # 360 degrees (about 120 each: scaled Jacobian sin 120 = 0.87 before the mapping to the
+    # wall); 0.7 leaves room for the map, and no construction defect stays above it.
+    assert 0.7 < rep["scaled_jacobian_min"] <= rep["scaled_jacobian_max"] <= 1 + 1e-12
+    # Cells are about as long along the wall as they are wide, and the wall is divided
+    # into layers of about h: no cell is a sliver.
+    assert 1 <= rep["aspect_ratio_min"] <= rep["aspect_ratio_max"] < 3
 
 
 # -- cavity volume ------------------------------------------------------------------------

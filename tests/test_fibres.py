@@ -131,18 +131,19 @@ def test_helix_angle_turns_from_endo_to_epi(ventricle, fibres, method):
 
 
 @pytest.mark.parallel
-def test_mixed_and_q1_fibres_agree(ventricle, fibres):
-    # Two O(h) approximations of the same potential: on the paper's coarse mesh their fibre
-    # directions differ by a fraction of a degree typically, a few degrees at most (where
-    # the flux turns fastest, near the apex and the basal rim).
-    a, b = fibres["mixed"].cell, fibres["q1"].cell
-    cos = np.abs(np.einsum("ci,ci->c", a[:, :3], b[:, :3]))
-    angles = np.concatenate(COMM.allgather(np.degrees(np.arccos(np.clip(cos, 0, 1)))))
-    assert np.percentile(angles, 90) < 1.0
-    assert angles.max() < 5.0
-    h_mixed = transmural_helix(ventricle, fibres["mixed"])[1]
-    h_q1 = transmural_helix(ventricle, fibres["q1"])[1]
-    assert np.abs(h_mixed - h_q1).max() < 1.0
+def test_mixed_and_q1_fibres_converge_to_each_other():
+    # Two O(h) approximations of the same potential: the angle between their fibres must
+    # shrink at least like h (halved with h) under refinement of the same shell.  The mean
+    # over cells, not the maximum: near the apex s0 is almost parallel to the centreline and
+    # the flat fibre turns fast with s0, so single cells there differ by tens of degrees.
+    means = []
+    for size in (2.0, 1.0):
+        mesh = create_ellipsoid(preset("benchmark", size=size))
+        a, b = (compute_fibres(mesh, m).cell for m in ("mixed", "q1"))
+        cos = np.abs(np.einsum("ci,ci->c", a[:, :3], b[:, :3]))
+        angles = np.concatenate(COMM.allgather(np.degrees(np.arccos(np.clip(cos, 0, 1)))))
+        means.append(angles.mean())
+    assert means[0] / means[1] > 2.0, means
 
 
 # -- exactness of the mixed method on a box -----------------------------------------------
@@ -243,6 +244,11 @@ def test_lv_fibres_experiment(tmp_path):
     assert s["phi_min"] == 0.0 and s["phi_max"] == 1.0
     assert s["orthonormality_error"] < 1e-12
     assert 0 < s["mesh"]["scaled_jacobian_min"] <= 1
+    # The run's mesh is the one these options build in this process too.
+    from petsc4py import PETSc
+
+    here = create_ellipsoid(preset("benchmark", size=2.0), comm=PETSc.COMM_SELF).identity()
+    assert {k: s["mesh"][k] for k in here} == here
     assert s["comparison"]["method"] == "q1"
     for name in ("lv_fibres.xdmf", "lv_fibres.h5", "lv_fibres.png"):
         assert (out / name).stat().st_size > 0

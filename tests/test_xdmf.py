@@ -142,6 +142,25 @@ def test_geometry_and_topology_match_the_mesh(mesh, shared_dir):
 
 
 @pytest.mark.parallel
+def test_the_file_records_what_defines_the_mesh(mesh, shared_dir):
+    import h5py
+
+    from plexem.mesh.identity import coordinate_checksum
+
+    path = os.path.join(shared_dir, "identity.xdmf")
+    write_series(mesh, path, times=(0.0,))
+    want = mesh.identity()
+    if mesh.comm.rank == 0:
+        with h5py.File(path[:-len(".xdmf")] + ".h5", "r") as h5:
+            attrs = dict(h5["mesh"].attrs)
+            geometry = h5["mesh/geometry"][...]
+        assert {k: (v.item() if hasattr(v, "item") else v) for k, v in attrs.items()} == want
+        # The checksum is the one of the coordinates the file holds.
+        assert coordinate_checksum(geometry) == want["checksum"]
+        assert want["generator"].startswith("plexem.mesh.build.create_box")
+
+
+@pytest.mark.parallel
 def test_xdmf_is_well_formed_and_references_existing_datasets(mesh, shared_dir):
     path = os.path.join(shared_dir, "out.xdmf")
     write_series(mesh, path)

@@ -60,7 +60,7 @@ def run(output_dir, comm):
         "t_final": t_final, "steps": len(solver.newton_its),
         "newton_per_step": float(np.mean(solver.newton_its)) if solver.newton_its else 0.0,
         "ksp_per_step": float(np.mean(solver.ksp_its)) if solver.ksp_its else 0.0,
-        "wall_seconds": wall, "ranks": comm.size,
+        "wall_seconds": wall, "ranks": comm.size, "mesh": mesh.identity(),
     }
     summary["temperature"] = comm.bcast(summary["temperature"] if comm.rank == 0 else None)
     if comm.rank == 0:

@@ -100,7 +100,8 @@ def run(output_dir, comm):
                "seconds_per_step": wall / max(1, len(solver.newton_its)),
                "newton_per_step": float(np.mean(solver.newton_its)),
                "ksp_per_step": float(np.mean(solver.ksp_its)),
-               "activation_time": stats, "cells": mesh.num_global_cells}
+               "activation_time": stats, "cells": mesh.num_global_cells,
+               "mesh": mesh.identity()}
     if recorder is not None:
         pts = recorder.probes.points
         ta = recorder.activation_times(threshold)

@@ -67,7 +67,7 @@ def run(output_dir, comm):
     mesh_type = options.get_string("mesh_type", "box")
     default_labels = ",".join(RING_LABELS if mesh_type == "ring" else BOX_FACE_NAMES)
     labels = options.get_string("poisson_dirichlet", default_labels).split(",")
-    h, el2, eh1, its, dofs = [], [], [], [], []
+    h, el2, eh1, its, dofs, meshes = [], [], [], [], [], []
     for k in range(nref):
         mesh = mesh_from_options(refinement=k)
         space, u, n = solve(mesh, labels, problem)
@@ -77,6 +77,7 @@ def run(output_dir, comm):
         eh1.append(e1)
         its.append(n)
         dofs.append(u.getSize())
+        meshes.append(mesh.identity())
         if comm.rank == 0:
             print(f"[poisson] level {k}: h = {h[-1]:.4g}, dofs = {dofs[-1]}, Newton {n}, "
                   f"L2 error {e0:.4e}, H1 error {e1:.4e}", flush=True)
@@ -85,6 +86,7 @@ def run(output_dir, comm):
         "ranks": comm.size, "h": h, "dofs": dofs, "newton_its": its,
         "error_l2": el2, "error_h1": eh1,
         "rate_l2": convergence_rate(h, el2), "rate_h1": convergence_rate(h, eh1),
+        "meshes": meshes, "mesh": meshes[-1],
     }
     _write_fields(output_dir, space, u)
     write_summary(output_dir, summary, comm)

@@ -4,6 +4,8 @@
 the vertices it owns (ghosts skipped) and its cells, at their global numbers.  Layout of the
 HDF5 file (all floating-point data float64, row ``i`` = global vertex or cell ``i``)::
 
+    /mesh                     attributes cells, vertices, generator, checksum
+                              (plexem.mesh.identity)
     /mesh/geometry            (num_global_vertices, 3)   vertex coordinates
     /mesh/topology            (num_global_cells, 8)      int64 global vertex numbers, VTK order
     /steps/000000             group, attribute ``time``
@@ -30,6 +32,8 @@ import tempfile
 import xml.etree.ElementTree as ET
 
 import numpy as np
+
+from plexem.mesh.identity import mesh_identity
 
 # XDMF Center of each location, and the reverse.
 _CENTERS = {"vertex": "Node", "cell": "Cell"}
@@ -251,6 +255,9 @@ class XDMFWriter:
         self._layouts["vertex"].write(geom, np.asarray(mesh.coordinates, dtype=np.float64))
         cells = np.asarray(mesh.vertex_global, dtype=np.int64)[np.asarray(mesh.cell_vertices)]
         self._layouts["cell"].write(topo, cells.reshape(-1, 8))
+        # What defines the mesh, so that files of two runs compare at a glance.
+        for key, value in mesh_identity(mesh).items():
+            h5["mesh"].attrs[key] = value
         h5.flush()
         self._write_xdmf()
 

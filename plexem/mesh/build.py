@@ -14,6 +14,9 @@ from plexem.petsc import init
 
 PETSc = init()
 
+# The box generator and the version of its construction (mesh.generator).
+BOX_GENERATOR = "plexem.mesh.build.create_box 1"
+
 
 def _default_partitioner():
     for name in ("parmetis", "ptscotch"):
@@ -111,7 +114,9 @@ def create_box(faces, lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0), comm=None,
             label_points(dm, lname, bfaces[np.abs(cent[:, axis] - plane) < tol])
     if distribute_mesh:
         distribute(dm)
-    return Mesh(dm, name=name, check=check)
+    mesh = Mesh(dm, name=name, check=check)
+    mesh.generator = f"{BOX_GENERATOR} {'x'.join(map(str, faces))}"
+    return mesh
 
 
 def _serial_box(faces, lower, upper, comm):

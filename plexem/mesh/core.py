@@ -147,10 +147,18 @@ class Mesh:
             dm, 0, is_height=False)
         self.cell_global, _, self.num_global_cells = _owned_numbering(dm, 0, is_height=True)
         self._faces = {}
+        # What built the mesh (plexem.mesh.identity): set by the function that made it.
+        self.generator = "unknown"
         if check:
             from plexem.mesh.check import check_jacobians
 
             check_jacobians(self)
+
+    def identity(self):
+        """{cells, vertices, generator, checksum} (plexem.mesh.identity; collective)."""
+        from plexem.mesh.identity import mesh_identity
+
+        return mesh_identity(self)
 
     # -- labels ---------------------------------------------------------------------------
     def label_names(self):

@@ -1,5 +1,6 @@
-"""Truncated prolate ellipsoidal shells (idealised left ventricles): all-hexahedral gmsh
-meshes with the boundary labels ``endo``, ``epi`` and ``base``, and the cavity volume.
+"""Truncated prolate ellipsoidal shells (idealised left ventricles): structured
+all-hexahedral meshes with the boundary labels ``endo``, ``epi`` and ``base``, and the cavity
+volume.
 
 Geometry.  In a local frame whose z axis is the long axis, the endocardium and epicardium
 are the prolate spheroids x^2/a^2 + y^2/a^2 + z^2/c^2 = 1 with semi-axes (a, c) =
@@ -7,7 +8,8 @@ are the prolate spheroids x^2/a^2 + y^2/a^2 + z^2/c^2 = 1 with semi-axes (a, c) 
 apex is at negative z.  ``axis`` turns the local frame by a cyclic permutation of the
 coordinates (a rotation) so that the long axis is x, y or z of the mesh.
 
-Construction (structured through the wall, unstructured along it).
+Construction (structured, numpy only: the same options give the same vertices on every
+machine; no mesher decides anything).
 1. Both surfaces are parametrised by s in [0, 1] from the apex to the base and the angle v
    around the axis: E(s, v) = (a sin(s U) cos v, a sin(s U) sin v, -c cos(s U)) with
    U = arccos(-base / c), so s = 1 is the basal cut on both surfaces.  A wall point is
@@ -15,16 +17,20 @@ Construction (structured through the wall, unstructured along it).
 2. (s, v) are polar coordinates (rho(s), v) of the unit disk, with rho(s) chosen so that
    the map from the disk to the mid-wall surface X(s, v, 1/2) is conformal: a cell that is
    square in the disk is square on the wall, and the apex (the disk's centre) is a regular
-   point of the map (no degenerate cells).  gmsh (rank 0 only) meshes the disk with
-   quadrilaterals (frontal-Delaunay for quads, blossom full-quad recombination) with the
-   local size h / lambda(rho), lambda being the conformal scale factor, so the wall gets
-   quadrilaterals of edge about h everywhere.
-3. The quadrilaterals are mapped to the surfaces X(., ., t_k) of ``layers`` + 1 equally
+   point of the map.
+3. The disk gets an O-grid: a central block of N x N quadrilaterals (a square blended
+   ``OGRID_ROUNDING`` of the way towards a circle, so that the three cells meeting at each
+   of its corners share the angles evenly) around the apex, and four blocks of N x M
+   quadrilaterals from its boundary to the rim, so 4N cells around the axis everywhere and
+   no degenerate cell.  N makes the cells at the widest part of the wall h wide; the M rows
+   are spaced so that a cell's extent along the wall is about its width, down to
+   ``APEX_CELL_FRACTION`` h, the size of the central block's cells.
+4. The quadrilaterals are mapped to the surfaces X(., ., t_k) of ``layers`` + 1 equally
    spaced values of t and joined into hexahedra (the number of layers is the largest wall
    thickness over h, rounded up, unless given).  Faces at t = 0 are ``endo``, at t = 1
-   ``epi``, and those over the disk's boundary ``base``; the cells form ``myocardium``.
-4. gmsh writes the hexahedra and labelled quadrilaterals to a .msh file, which is read
-   back through plexem.mesh.importer.read_mesh and distributed like any mesh file.
+   ``epi``, and those over the disk's rim ``base``; the cells form ``myocardium``.
+   Rank 0 builds the DMPlex from these arrays (plexem.mesh.importer.mesh_from_arrays),
+   which is then distributed like any mesh; ``msh_path`` also writes them as a gmsh file.
 
 Presets (``PRESETS``): the paper's ventricle (Ruiz-Baier et al. 2020, section 4.5): long
 axis y, base-to-apex height 6.8 cm, outer equatorial diameter 6.6 cm, wall 0.5 cm at the
@@ -37,19 +43,27 @@ epi (10, 20), base z = 5.
 import dataclasses
 import math
 import os
-import tempfile
 
 import numpy as np
 
 from plexem.fem.reference import HEX_FACES
 from plexem.mesh.core import MeshError, stratum
-from plexem.mesh.importer import read_mesh
+from plexem.mesh.importer import mesh_from_arrays
 from plexem.petsc import init
 
 PETSc = init()
 
 ELLIPSOID_LABELS = ("endo", "epi", "base")
 AXES = ("x", "y", "z")
+# mesh.generator of these meshes: bump the version whenever the same shell would give other
+# vertices (plexem.mesh.identity).
+GENERATOR = "plexem.mesh.ellipsoid o-grid 2"
+# The O-grid's central block: its cells are this fraction of h (step 3 of the module doc),
+# and its boundary is the square blended this far towards the circle (0: a square, whose
+# corners leave 135 degrees to each outer cell; 1: a circle, degenerate corners).  Chosen
+# by the smallest scaled Jacobian of the presets (plexem.mesh.quality).
+APEX_CELL_FRACTION = 0.5
+OGRID_ROUNDING = 0.35
 
 
 @dataclasses.dataclass(frozen=True)
@@ -100,13 +114,16 @@ class EllipsoidShell:
     def wall_points(self, s, v, t):
         """Local-frame points X(s, v, t) (arrays broadcast together), shape (..., 3)."""
         u1, u2 = self.opening_angles()
-        s, v, t = np.broadcast_arrays(np.asarray(s, float), np.asarray(v, float),
-                                      np.asarray(t, float))
-        out = np.zeros(s.shape + (3,))
+        s, v, t = (np.asarray(x, dtype=float) for x in (s, v, t))
+        # The trigonometric functions of s and v before broadcasting with t (_libm).
+        cos_v, sin_v = _libm(math.cos, v), _libm(math.sin, v)
+        shape = np.broadcast_shapes(s.shape, v.shape, t.shape)
+        out = np.zeros(shape + (3,))
         for (a, c), u, w in ((self.endo, u1, 1 - t), (self.epi, u2, t)):
-            out[..., 0] += w * a * np.sin(s * u) * np.cos(v)
-            out[..., 1] += w * a * np.sin(s * u) * np.sin(v)
-            out[..., 2] += w * -c * np.cos(s * u)
+            sin_s, cos_s = _libm(math.sin, s * u), _libm(math.cos, s * u)
+            out[..., 0] += w * a * sin_s * cos_v
+            out[..., 1] += w * a * sin_s * sin_v
+            out[..., 2] += w * -c * cos_s
         return out
 
     def wall_thickness(self, s):
@@ -137,6 +154,19 @@ class EllipsoidShell:
         return -self.epi[1], self.base
 
 
+def _libm(func, *args):
+    """``func`` of the math module elementwise over broadcast arrays.
+
+    The coordinates go through the C library's scalar functions rather than numpy's
+    vectorised ones, whose last bits depend on the instruction set the CPU offers (SIMD
+    paths with other rounding); with the plain IEEE arithmetic around them, the same shell
+    gives the same vertices on every machine (plexem.mesh.identity's checksum).
+    """
+    arrays = np.broadcast_arrays(*[np.asarray(a, dtype=float) for a in args])
+    flat = [a.ravel().tolist() for a in arrays]
+    return np.array(list(map(func, *flat)), dtype=float).reshape(arrays[0].shape)
+
+
 def _conformal_radius(shell, n=4001):
     """Tables (s, rho(s), lambda(s)) of the conformal map from the unit disk to the
     mid-wall surface: d ln rho / ds = |dM/ds| / r(s), rho(1) = 1, and lambda = r / rho is
@@ -145,33 +175,34 @@ def _conformal_radius(shell, n=4001):
     u1, u2 = shell.opening_angles()
     s = np.linspace(0.0, 1.0, n)
     ss = np.maximum(s, 1e-7)
-    r = 0.5 * (a1 * np.sin(ss * u1) + a2 * np.sin(ss * u2))
-    dr = 0.5 * (a1 * u1 * np.cos(ss * u1) + a2 * u2 * np.cos(ss * u2))
-    dz = 0.5 * (c1 * u1 * np.sin(ss * u1) + c2 * u2 * np.sin(ss * u2))
-    speed = np.hypot(dr, dz)
+    sin1, sin2 = _libm(math.sin, ss * u1), _libm(math.sin, ss * u2)
+    cos1, cos2 = _libm(math.cos, ss * u1), _libm(math.cos, ss * u2)
+    r = 0.5 * (a1 * sin1 + a2 * sin2)
+    dr = 0.5 * (a1 * u1 * cos1 + a2 * u2 * cos2)
+    dz = 0.5 * (c1 * u1 * sin1 + c2 * u2 * sin2)
+    speed = _libm(math.hypot, dr, dz)
     # ln rho = ln s - int_s^1 (speed / r - 1 / s') ds'; the integrand is regular at 0.
     q = speed / r - 1.0 / ss
     q[0] = q[1]
     cum = np.concatenate([[0.0], np.cumsum(0.5 * (q[1:] + q[:-1]) * np.diff(s))])
     tail = cum[-1] - cum
-    rho = s * np.exp(-tail)
+    rho = s * _libm(math.exp, -tail)
     lam = np.empty(n)
     lam[1:] = r[1:] / rho[1:]
-    lam[0] = dr[0] * np.exp(tail[0])  # lim r / rho = r'(0) / rho'(0)
+    lam[0] = dr[0] * math.exp(tail[0])  # lim r / rho = r'(0) / rho'(0)
     return s, rho, lam
 
 
 def ellipsoid_arrays(shell):
-    """Rank 0: (points, hexes, faces) of the shell in mesh coordinates; hexes in VTK order,
-    faces = {label: quads}.  Calls gmsh for the quadrilaterals of the disk."""
+    """(points, hexes, faces) of the shell in mesh coordinates (numpy only, deterministic);
+    hexes in VTK order, faces = {label: quads}."""
     shell.validate()
     s_tab, rho_tab, lam_tab = _conformal_radius(shell)
-    disk_xy, quads = _disk_quads(shell.size, rho_tab, lam_tab)
-    rho = np.hypot(disk_xy[:, 0], disk_xy[:, 1])
-    on_rim = rho > 1 - 1e-9
+    disk_xy, quads, on_rim = _disk_ogrid(shell, s_tab, rho_tab, lam_tab)
+    rho = _libm(math.hypot, disk_xy[:, 0], disk_xy[:, 1])
     s = np.interp(np.minimum(rho, 1.0), rho_tab, s_tab)
     s[on_rim] = 1.0  # the basal cut exactly
-    v = np.arctan2(disk_xy[:, 1], disk_xy[:, 0])
+    v = _libm(math.atan2, disk_xy[:, 1], disk_xy[:, 0])
     nl = shell.num_layers()
     t = np.linspace(0.0, 1.0, nl + 1)
     npts = len(disk_xy)
@@ -212,85 +243,98 @@ def _orient(points, hexes):
     return hexes
 
 
-def _disk_quads(size, rho_tab, lam_tab):
-    """Quadrilaterals of the unit disk with local size size / lambda(rho): (points (n x 2),
-    quads (m x 4), counter-clockwise).
+def _rounded_square(xi, eta):
+    """The central block's logical square [-1, 1]^2, blended OGRID_ROUNDING of the way
+    towards the unit disk (the square-to-disk map x sqrt(1 - y^2/2), y sqrt(1 - x^2/2))."""
+    b = OGRID_ROUNDING
+    return ((1 - b) * xi + b * xi * np.sqrt(1 - eta ** 2 / 2),
+            (1 - b) * eta + b * eta * np.sqrt(1 - xi ** 2 / 2))
 
-    gmsh meshes the disk of radius 1 - w (w: one cell at the rim) unstructured; its
-    boundary nodes are then joined radially to their projections on the unit circle, so
-    each quadrilateral at the rim has one edge on it (an unstructured quad with two rim
-    edges would map to a cell with a straight angle, which is degenerate).
-    """
-    import gmsh
 
-    rim_width = size / float(lam_tab[-1])
-    inner = 1.0 - rim_width
-    if inner < 0.5:
-        raise MeshError(f"ellipsoid: size {size:g} is too large for this shell (the rim "
-                        "layer would take half of the surface)")
-    own = not gmsh.isInitialized()
-    if own:
-        gmsh.initialize(readConfigFiles=False, interruptible=False)
-    try:
-        gmsh.option.setNumber("General.Terminal", 0)
-        gmsh.model.add("plexem_ellipsoid_disk")
-        disk = gmsh.model.occ.addDisk(0, 0, 0, inner, inner)
-        gmsh.model.occ.synchronize()
-
-        def local_size(dim, tag, x, y, z, lc):
-            return float(size / np.interp(math.hypot(x, y), rho_tab, lam_tab))
-
-        gmsh.model.mesh.setSizeCallback(local_size)
-        for name, value in (("Mesh.MeshSizeExtendFromBoundary", 0),
-                            ("Mesh.MeshSizeFromPoints", 0), ("Mesh.MeshSizeFromCurvature", 0),
-                            ("Mesh.Algorithm", 8), ("Mesh.RecombinationAlgorithm", 3),
-                            ("Mesh.RecombineAll", 1), ("Mesh.Smoothing", 5)):
-            gmsh.option.setNumber(name, value)
-        gmsh.model.mesh.generate(2)
-        tags, coords, _ = gmsh.model.mesh.getNodes(2, disk, includeBoundary=True)
-        etypes, _, enodes = gmsh.model.mesh.getElements(2, disk)
-    finally:
-        if own:
-            gmsh.finalize()
-        else:
-            gmsh.model.remove()
-    if list(etypes) != [3]:
-        raise MeshError(f"ellipsoid: gmsh did not mesh the disk with quadrilaterals only "
-                        f"(element types {list(etypes)})")
-    index = np.full(int(tags.max()) + 1, -1, dtype=np.int64)
-    index[tags.astype(np.int64)] = np.arange(len(tags))
-    xy = coords.reshape(-1, 3)[:, :2]
-    quads = index[np.asarray(enodes[0], dtype=np.int64).reshape(-1, 4)]
-    # Unused nodes (none expected) would become isolated vertices: keep the used ones.
-    used = np.unique(quads)
-    renumber = np.full(len(xy), -1, dtype=np.int64)
-    renumber[used] = np.arange(len(used))
-    xy, quads = xy[used], renumber[quads]
+def _disk_ogrid(shell, s_tab, rho_tab, lam_tab):
+    """The O-grid of the unit disk (module doc, step 3): (points (n x 2), quads (m x 4,
+    counter-clockwise), mask of the rim points, which lie on the unit circle exactly)."""
+    h = shell.size
+    mid = shell.wall_points(s_tab, 0.0, 0.5)
+    r_tab = _libm(math.hypot, mid[:, 0], mid[:, 1])  # mid-wall distance from the axis
+    ds = np.linalg.norm(np.diff(mid, axis=0), axis=1)  # mid-wall arc length per step
+    r_max = float(r_tab.max())
+    n = max(1, round(2.0 * math.pi * r_max / (4.0 * h)))  # 4n cells around
+    # Half-width a of the central block in the disk, from its cell size 2 a lambda / n.
+    a = 0.1
+    for _ in range(100):
+        a = APEX_CELL_FRACTION * h * n / (2.0 * float(np.interp(a, rho_tab, lam_tab)))
+    if not 0.0 < a < 0.5:
+        raise MeshError(f"ellipsoid: size {h:g} is too large for this shell (the apex block "
+                        "would cover half of the wall)")
+    # Rows: equal steps of q = int dl / spacing(r), the spacing h r / r_max (cells as long
+    # as they are wide) but at least APEX_CELL_FRACTION h.
+    spacing = h * np.clip(r_tab / r_max, APEX_CELL_FRACTION, 1.0)
+    q_tab = np.concatenate([[0.0], np.cumsum(ds / (0.5 * (spacing[1:] + spacing[:-1])))])
+    q0 = float(np.interp(np.interp(a, rho_tab, s_tab), s_tab, q_tab))
+    q1 = float(q_tab[-1])
+    rows = max(1, round(q1 - q0))
+    rho_rows = np.interp(np.interp(np.linspace(q0, q1, rows + 1), q_tab, s_tab), s_tab,
+                         rho_tab)
+    # Fraction of the way (in log rho) from the central block to the rim, per row.
+    w = _libm(math.log, rho_rows / a) / math.log(1.0 / a)
+    w[0], w[-1] = 0.0, 1.0
+    # Central block: (n + 1)^2 points, logical index (i, j) at i * (n + 1) + j.
+    lin = np.linspace(-1.0, 1.0, n + 1)
+    xi, eta = np.meshgrid(lin, lin, indexing="ij")
+    bx, by = _rounded_square(xi, eta)
+    index = np.arange((n + 1) ** 2).reshape(n + 1, n + 1)
+    i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
+    i, j = i.ravel(), j.ravel()
+    quads = [np.column_stack([index[i, j], index[i + 1, j], index[i + 1, j + 1],
+                              index[i, j + 1]])]
+    # Its boundary, counter-clockwise from the corner (-1, -1): 4n points.
+    side = np.arange(n)
+    bi = np.concatenate([side, np.full(n, n), n - side, np.zeros(n, dtype=int)])
+    bj = np.concatenate([np.zeros(n, dtype=int), side, np.full(n, n), n - side])
+    boundary = np.column_stack([a * bx[bi, bj], a * by[bi, bj]])
+    angle = np.unwrap(_libm(math.atan2, boundary[:, 1], boundary[:, 0]))
+    radius = _libm(math.hypot, boundary[:, 0], boundary[:, 1])
+    # Rim points at equal angles; rows between by log-radius and angle.
+    rim_angle = angle[0] + 2.0 * math.pi * np.arange(4 * n) / (4 * n)
+    points = [a * np.column_stack([bx.ravel(), by.ravel()])]
+    ring = [index[bi, bj]]
+    start = (n + 1) ** 2
+    for k in range(1, rows + 1):
+        ang = (1.0 - w[k]) * angle + w[k] * rim_angle
+        rad = _libm(math.pow, radius, 1.0 - w[k])
+        if k == rows:
+            rad = np.ones_like(rad)
+        points.append(np.column_stack([rad * _libm(math.cos, ang), rad * _libm(math.sin, ang)]))
+        ring.append(start + np.arange(4 * n))
+        start += 4 * n
+    nxt = np.roll(np.arange(4 * n), -1)
+    for k in range(rows):
+        quads.append(np.column_stack([ring[k], ring[k + 1], ring[k + 1][nxt], ring[k][nxt]]))
+    xy = np.vstack(points)
+    # Turned so that rim points sit at v = 0, 90, 180 and 270 degrees: the meridians in the
+    # shell's local xz and yz planes are lines of vertices (transmural lines on them lie on
+    # cell faces, not across chords).
+    turn = -rim_angle[0] % (2.0 * math.pi / (4 * n))
+    c, s_ = math.cos(turn), math.sin(turn)
+    xy = np.column_stack([c * xy[:, 0] - s_ * xy[:, 1], s_ * xy[:, 0] + c * xy[:, 1]])
+    quads = np.vstack(quads)
     p = xy[quads]
     area = 0.5 * sum(p[:, k, 0] * p[:, (k + 1) % 4, 1] - p[:, (k + 1) % 4, 0] * p[:, k, 1]
                      for k in range(4))
     quads[area < 0] = quads[area < 0][:, ::-1]
-    # The rim layer: boundary nodes of the inner disk in angular order, and their images.
-    radius = np.hypot(xy[:, 0], xy[:, 1])
-    ring = np.flatnonzero(radius > inner * (1 - 1e-9))
-    ring = ring[np.argsort(np.arctan2(xy[ring, 1], xy[ring, 0]))]
-    outer = len(xy) + np.arange(len(ring))
-    xy = np.vstack([xy, xy[ring] / radius[ring, None]])
-    nxt = np.roll(np.arange(len(ring)), -1)
-    rim_quads = np.column_stack([ring, outer, outer[nxt], ring[nxt]])
-    p = xy[rim_quads]
-    area = 0.5 * sum(p[:, k, 0] * p[:, (k + 1) % 4, 1] - p[:, (k + 1) % 4, 0] * p[:, k, 1]
-                     for k in range(4))
-    rim_quads[area < 0] = rim_quads[area < 0][:, ::-1]
-    return xy, np.vstack([quads, rim_quads])
+    on_rim = np.zeros(len(xy), dtype=bool)
+    on_rim[ring[-1]] = True
+    return xy, quads, on_rim
 
 
-def write_ellipsoid_msh(shell, path):
-    """Rank 0: mesh ``shell`` and write it with gmsh to ``path`` (gmsh 4.1 format) with
-    physical groups endo, epi, base (quadrilaterals) and myocardium (hexahedra)."""
+def write_ellipsoid_msh(shell, path, arrays=None):
+    """Rank 0: write the mesh of ``shell`` (``arrays``: ellipsoid_arrays' result, computed
+    if None) with gmsh to ``path`` (gmsh 4.1 format) with physical groups endo, epi, base
+    (quadrilaterals) and myocardium (hexahedra)."""
     import gmsh
 
-    points, hexes, faces = ellipsoid_arrays(shell)
+    points, hexes, faces = arrays if arrays is not None else ellipsoid_arrays(shell)
     own = not gmsh.isInitialized()
     if own:
         gmsh.initialize(readConfigFiles=False, interruptible=False)
@@ -319,35 +363,35 @@ def write_ellipsoid_msh(shell, path):
 def create_ellipsoid(shell, comm=None, msh_path=None, name="ellipsoid"):
     """The mesh of ``shell`` (an EllipsoidShell), distributed over ``comm``.
 
-    Labels: faces ``endo``, ``epi``, ``base``; cells ``myocardium``.  The .msh file is
-    written to ``msh_path`` (kept) or to a temporary directory (removed).  Bad parameters
-    raise MeshError on every rank.  The mesh gets the attribute ``shell``.
+    Labels: faces ``endo``, ``epi``, ``base``; cells ``myocardium``.  ``msh_path``: also
+    write the mesh there as a gmsh file (rank 0).  Bad parameters raise MeshError on every
+    rank.  The mesh gets the attribute ``shell`` and ``generator`` (GENERATOR).
     """
     comm = comm or PETSc.COMM_WORLD
     mpi = comm.tompi4py()
     shell.validate()
-    tmpdir = None
-    error = None
+    arrays = error = None
     if mpi.rank == 0:
-        if msh_path is None:
-            tmpdir = tempfile.TemporaryDirectory(prefix="plexem-ellipsoid-")
-            msh_path = os.path.join(tmpdir.name, f"{name}.msh")
         try:
-            write_ellipsoid_msh(shell, msh_path)
+            arrays = ellipsoid_arrays(shell)
+            if msh_path is not None:
+                write_ellipsoid_msh(shell, msh_path, arrays)
         except MeshError as exc:
             error = str(exc)
         except Exception as exc:  # gmsh raises plain Exceptions; other ranks must not hang
-            error = f"ellipsoid: gmsh failed to build the mesh: {type(exc).__name__}: {exc}"
+            error = f"ellipsoid: cannot build the mesh: {type(exc).__name__}: {exc}"
     error = mpi.bcast(error, root=0)
-    try:
-        if error:
-            raise MeshError(error)
-        mesh = read_mesh(msh_path if mpi.rank == 0 else "", comm=comm, name=name)
-    finally:
-        if tmpdir is not None:
-            tmpdir.cleanup()
+    if error:
+        raise MeshError(error)
+    if mpi.rank == 0:
+        points, hexes, faces = arrays
+        cells = {"myocardium": np.arange(len(hexes))}
+    else:
+        points = hexes = faces = cells = None
+    mesh = mesh_from_arrays(hexes, points, cells, faces, comm=comm, name=name)
     require_ventricle_labels(mesh)
     mesh.shell = shell
+    mesh.generator = GENERATOR
     return mesh
 
 
@@ -369,10 +413,10 @@ def require_ventricle_labels(mesh):
 
 
 # -- presets ------------------------------------------------------------------------------
-# Edge lengths giving about the paper's 13,793 and 86,264 hexahedra (its stated h = 0.104
-# and 0.052 cm do not match those counts for cells of edge h: the wall volume, 102 cm^3,
-# would hold ~91,000 cubes of edge 0.104).
-PAPER_SIZES = {"coarse": 0.21, "fine": 0.1125}
+# Edge lengths giving about the paper's 13,793 and 86,264 hexahedra: 13,824 and 86,490 (its
+# stated h = 0.104 and 0.052 cm do not match those counts for cells of edge h: the wall
+# volume, 102 cm^3, would hold ~91,000 cubes of edge 0.104).
+PAPER_SIZES = {"coarse": 0.255, "fine": 0.1325}
 
 PRESETS = {
     # Height 6.8 = c_epi (base at the equator), diameter 6.6 = 2 a_epi, apex wall

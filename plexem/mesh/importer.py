@@ -57,17 +57,56 @@ def read_mesh(path, comm=None, name=None, check=True):
     if rank0:
         data, error = _on_rank0(_read_file, path)
     _raise_collectively(mpi, error)
-
     if rank0:
         hexes, coords, cell_groups, face_groups, file_points = data
     else:
+        hexes, coords, cell_groups, face_groups, file_points = (None,) * 5
+    mesh = _mesh_from_groups(hexes, coords, cell_groups, face_groups, file_points, comm,
+                             name, check, path)
+    mesh.generator = f"file {os.path.basename(path)}"
+    return mesh
+
+
+def mesh_from_arrays(hexes, coords, cell_groups=None, face_groups=None, comm=None,
+                     name="mesh", check=True):
+    """A distributed :class:`Mesh` from arrays held by rank 0 (other ranks pass None).
+
+    ``hexes`` (n x 8, VTK order) index ``coords`` (m x 3); ``cell_groups`` maps a label
+    name to hexahedron indices, ``face_groups`` a label name to quadrilaterals (k x 4
+    vertex indices, any order).  Labels get value 1 on their cells or faces and exist on
+    every rank.  Raises MeshError on every rank if a quadrilateral is not a face of the
+    hexahedra.  The generators of plexem.mesh build their meshes through it.
+    """
+    comm = comm or PETSc.COMM_WORLD
+    cells, faces = None, None
+    if comm.tompi4py().rank == 0:
+        coords = np.asarray(coords, dtype=np.float64)
+        names = list(dict.fromkeys(list(cell_groups or {}) + list(face_groups or {})))
+        empty = np.zeros(0, dtype=np.int64)
+        cells = {g: np.asarray((cell_groups or {}).get(g, empty), dtype=np.int64)
+                 for g in names}
+        faces = {}
+        for g in names:
+            quads = (face_groups or {}).get(g)
+            quads = None if quads is None else np.asarray(quads, dtype=np.int64)
+            faces[g] = None if quads is None else (quads, quads)
+    return _mesh_from_groups(hexes, coords, cells, faces, coords, comm, name, check, name)
+
+
+def _mesh_from_groups(hexes, coords, cell_groups, face_groups, file_points, comm, name,
+                      check, where):
+    """The DMPlex of rank 0's arrays (read_mesh's and mesh_from_arrays' common part),
+    labelled and distributed; ``where`` names the source in messages."""
+    mpi = comm.tompi4py()
+    rank0 = mpi.rank == 0
+    if not rank0:
         hexes, coords = np.zeros((0, 8), dtype=np.int64), np.zeros((0, 3))
     dm = dm_from_cells(hexes, coords, comm)
 
-    points = None
+    points = error = None
     if rank0:
         points, error = _on_rank0(_group_points, dm, cell_groups, face_groups, file_points,
-                                  path)
+                                  where)
     _raise_collectively(mpi, error, dm)
     # Created on every rank in the same order (collectively), so that each label exists
     # everywhere, empty where it has no points.
