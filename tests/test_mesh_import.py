@@ -1,4 +1,4 @@
-"""Mesh import (plexem.mesh.importer) and the gmsh ring (plexem.mesh.ring).
+"""Mesh import (plexem.mesh.importer) and the ring (plexem.mesh.ring).
 
 Files are written on rank 0 into a directory shared by all ranks; every count is global
 (``num_global_cells``, sums over ranks), so the tests hold on any number of ranks.
@@ -18,9 +18,22 @@ from plexem.fem.geometry import cell_geometry, face_geometry
 from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
 from plexem.mesh.build import face_centroids
 from plexem.mesh.core import MeshError, stratum
+from plexem.mesh.identity import coordinate_checksum, mesh_identity
 from plexem.mesh.importer import read_mesh
-from plexem.mesh.quality import quality_report
-from plexem.mesh.ring import RING_FACE_NAMES, RING_LAYOUTS, create_ring, ring_divisions
+from plexem.mesh.quality import cell_quality
+from plexem.mesh.ring import (
+    PERTURBATION,
+    RING_CONSTRUCTION_VERSION,
+    RING_FACE_NAMES,
+    RING_LAYOUTS,
+    create_ring,
+    ring_arrays,
+    ring_divisions,
+    ring_generator,
+)
+from plexem.petsc import init
+
+PETSc = init()
 
 COMM = MPI.COMM_WORLD
 HEIGHT, R_IN, R_OUT = 0.25, 0.25, 0.5
@@ -185,12 +198,14 @@ def test_ring_labels_cover_the_boundary_once(ring):
 
 
 @pytest.mark.parallel
-def test_ring_cell_counts_scale_by_eight():
+@pytest.mark.parametrize("layout", RING_LAYOUTS)
+def test_ring_cell_counts_scale_by_eight(layout):
     counts = []
     for size in (0.125, 0.0625):
-        mesh = create_ring(size)
+        mesh = create_ring(size, layout=layout)
         n_r, n_theta, n_y = ring_divisions(size)
         assert mesh.num_global_cells == n_r * n_theta * n_y
+        assert mesh.num_global_vertices == (n_r + 1) * n_theta * (n_y + 1)
         counts.append(mesh.num_global_cells)
     assert counts == [80, 640]
     assert 7 <= counts[1] / counts[0] <= 9
@@ -202,51 +217,107 @@ def test_ring_volume_converges():
     errors = [abs(total_volume(create_ring(size)) - exact) / exact
               for size in (0.125, 0.0625, 0.03125)]
     # Trilinear cells inscribe the circles: the error is second order in the cell size.
-    # (Not for the unstructured layout: with the same edge length h on both circles, the
-    # area an inscribed polygon loses, about pi h^2 / 6, is the same for the outer circle
-    # and the inner hole, so the volume errors cancel; its face areas are checked instead.)
     assert errors[0] > errors[1] > errors[2]
     assert errors[1] / errors[2] > 3.0
     assert errors[2] < 2e-3
 
 
-def _valences(mesh):
-    """Global counts of the cells around each vertex of the bottom face y = 0 (a polar grid
-    has 4 at every vertex off the curved edges)."""
-    x = mesh.coordinates
-    bottom = np.abs(x[mesh.cell_vertices][:, :, 1]) < 1e-12
-    ids = mesh.cell_vertices[bottom]
-    r = np.hypot(x[ids, 0], x[ids, 2])
-    interior = (r > R_IN + 1e-9) & (r < R_OUT - 1e-9)
-    key = np.round(x[ids[interior]][:, [0, 2]], 9)
-    _, counts = np.unique(key, axis=0, return_counts=True)
-    return counts
+def _polar_offsets(size):
+    """(layers of the perturbed ring's vertices, radial and angular offsets from the polar
+    grid in units of its spacings, divisions) from the arrays of both layouts."""
+    polar, polar_hexes, _ = ring_arrays(size, layout="polar")
+    moved, hexes, _ = ring_arrays(size, layout="perturbed")
+    assert np.array_equal(hexes, polar_hexes)  # the same cells, only the vertices move
+    n_r, n_theta, n_y = ring_divisions(size)
+    dr, dt = (R_OUT - R_IN) / n_r, 2 * math.pi / n_theta
+    layers = moved.reshape(n_y + 1, n_theta, n_r + 1, 3)
+    grid = polar.reshape(n_y + 1, n_theta, n_r + 1, 3)[0]
+    x = layers[0]
+    radial = (np.hypot(x[..., 0], x[..., 2]) - np.hypot(grid[..., 0], grid[..., 2])) / dr
+    turn = np.arctan2(x[..., 2], x[..., 0]) - np.arctan2(grid[..., 2], grid[..., 0])
+    around = (turn + math.pi) % (2 * math.pi) - math.pi
+    return layers, radial, around / dt, (n_r, n_theta, n_y)
 
 
-def test_unstructured_ring_is_unstructured_and_keeps_its_quality():
-    """The paper's "unstructured hexahedral meshes" (section 4.1): every size an independent
-    gmsh mesh of hexahedra whose cross-section has irregular vertex valences, about 6-8
-    times more cells per halving, and no quality lost with refinement (measured smallest
-    scaled Jacobian 0.76, 0.72, 0.71)."""
-    counts, worst = [], []
-    for size in (0.125, 0.0625, 0.03125):
-        mesh = create_ring(size, layout="unstructured")
-        q = quality_report(mesh)
-        counts.append(mesh.num_global_cells)
-        worst.append(q["scaled_jacobian_min"])
-        valence = _valences(mesh)
-        assert set(valence) - {4}, f"size {size}: every interior vertex has valence 4"
-        assert valence.min() >= 3, (size, np.unique(valence))
-    assert min(worst) > 0.6, worst
-    ratios = np.array(counts[1:]) / counts[:-1]
-    assert np.all((ratios > 5.5) & (ratios < 9)), counts
-    # The transfinite layout is the polar grid: valence 4 everywhere inside.
-    assert set(_valences(create_ring(0.0625))) == {4}
+@pytest.mark.parametrize("size", [0.125, 0.0625, 0.03125])
+def test_perturbed_ring_moves_every_vertex_within_its_bounds(size):
+    """The perturbed layout: every vertex of the cross-section off its polar-grid place by
+    at most PERTURBATION of the spacing (radially and around), the boundary vertices on
+    their circles, the same offsets in every layer (prisms along y), and cells that keep
+    a convex margin whatever the offsets."""
+    layers, radial, around, (n_r, n_theta, n_y) = _polar_offsets(size)
+    tol = 1e-9
+    assert np.abs(radial).max() <= PERTURBATION + tol
+    assert np.abs(around).max() <= PERTURBATION + tol
+    assert np.abs(radial[:, [0, -1]]).max() < 1e-12  # on the inner and outer circles
+    assert (np.abs(radial[:, 1:-1]) > 0).all() and (np.abs(around) > 0).all()
+    # Uniform offsets use their whole range: no layout hidden behind a tiny amplitude.
+    assert np.abs(around).max() > 0.5 * PERTURBATION
+    assert np.abs(radial).max() > 0.5 * PERTURBATION
+    assert np.abs(layers[..., [0, 2]] - layers[:1, ..., [0, 2]]).max() == 0.0
+    assert np.allclose(layers[..., 1], np.linspace(0.0, HEIGHT, n_y + 1)[:, None, None])
+    points, hexes, _ = ring_arrays(size, layout="perturbed")
+    scaled, _ = cell_quality(points, hexes)
+    # A corner's three vertices at the worst ends of their offset ranges still make a convex
+    # corner: its scaled Jacobian (the sine of the corner angle, the cells being prisms) is
+    # above 0.1 at these sizes for PERTURBATION 0.2.
+    assert scaled.min() > 0.1, scaled.min()
+    # The polar grid's cells are trapezoids: every corner angle is 90 degrees +- dt / 2.
+    polar, polar_hexes, _ = ring_arrays(size, layout="polar")
+    scaled, _ = cell_quality(polar, polar_hexes)
+    assert np.abs(scaled - math.cos(math.pi / n_theta)).max() < 1e-12
+
+
+def _identity_on(comm, layout, size=0.125):
+    return mesh_identity(create_ring(size, comm=comm, layout=layout))
+
+
+@pytest.mark.parallel
+@pytest.mark.parametrize("layout", RING_LAYOUTS)
+def test_ring_checksum_is_the_same_on_any_number_of_ranks(layout):
+    """The ring is built on rank 0 from arrays and then distributed: the distributed mesh
+    (COMM_WORLD, 2 ranks under mpirun -n 2) and the serial one (COMM_SELF) are the same."""
+    world = _identity_on(PETSc.COMM_WORLD, layout)
+    alone = _identity_on(PETSc.COMM_SELF, layout)
+    assert world == alone
+    assert world["generator"] == ring_generator(layout) == f"plexem.mesh.ring {layout} 1"
+    assert COMM.allgather(world["checksum"]) == [alone["checksum"]] * COMM.size
+
+
+@pytest.mark.parallel
+@pytest.mark.parametrize("layout", RING_LAYOUTS)
+def test_ring_checksum_from_two_constructions(shared_dir, layout):
+    """The same vertices from the arrays (ring_arrays), from the distributed mesh and from
+    the gmsh file it writes, read back through the importer."""
+    path = os.path.join(shared_dir, f"ring_{layout}.msh")
+    mesh = create_ring(0.0625, layout=layout, msh_path=path)
+    points, _, _ = ring_arrays(0.0625, layout=layout)
+    again = read_mesh(path)
+    assert mesh_identity(mesh)["checksum"] == coordinate_checksum(points)
+    assert mesh_identity(again)["checksum"] == coordinate_checksum(points)
+    assert again.num_global_cells == mesh.num_global_cells
+
+
+# The checksums of the rings of size 0.125 (80 cells) of construction version 1
+# (RING_CONSTRUCTION_VERSION): any change of the vertices fails here.  Such a change is a
+# new construction: bump the version and put the new checksums here.
+CHECKSUMS_VERSION_1 = {
+    "polar": "56aab8c88622b7480ca17ee90ac50e102da12f03cb3d3c8887d3cee5ab140bc3",
+    "perturbed": "285a93779adea6e0adf9785a091f5c0b36b551208c992973e49d881253e9a886",
+}
+
+
+def test_ring_checksum_of_construction_version_1():
+    assert RING_CONSTRUCTION_VERSION == 1, "a new construction: update CHECKSUMS_VERSION_1"
+    actual = {layout: _identity_on(PETSc.COMM_SELF, layout)["checksum"]
+              for layout in RING_LAYOUTS}
+    assert actual == CHECKSUMS_VERSION_1, f"expected {CHECKSUMS_VERSION_1}, got {actual}"
 
 
 def test_unknown_ring_layout_is_refused():
-    with pytest.raises(MeshError, match="layout must be one of transfinite, unstructured"):
-        create_ring(0.125, layout="polar")
+    with pytest.raises(MeshError, match="layout must be one of polar, perturbed; got "
+                                        "'transfinite'"):
+        create_ring(0.125, layout="transfinite")
 
 
 @pytest.mark.parallel
@@ -264,12 +335,17 @@ def test_ring_face_vertices_lie_on_their_surfaces(ring):
         x = label_vertices(ring, name)
         assert global_sum(len(x)) > 0
         r = np.hypot(x[:, 0], x[:, 2])
-        assert np.all(np.abs(r - radius) < 1e-10), name
+        assert np.all(np.abs(r - radius) < 1e-12), name
     for name, y in (("bottom", 0.0), ("top", HEIGHT)):
         x = label_vertices(ring, name)
         assert np.all(np.abs(x[:, 1] - y) < 1e-12), name
     lo, hi = ring.bounding_box()
-    assert np.allclose(lo, [-R_OUT, 0.0, -R_OUT]) and np.allclose(hi, [R_OUT, HEIGHT, R_OUT])
+    assert lo[1] == 0.0 and hi[1] == HEIGHT
+    # The outer vertex nearest each axis direction is at most PERTURBATION of a cell's
+    # angle away from it (none on the polar grid).
+    reach = R_OUT * math.cos(PERTURBATION * 2 * math.pi / ring_divisions(0.0625)[1])
+    for extent in (-lo[0], -lo[2], hi[0], hi[2]):
+        assert reach - 1e-12 <= extent <= R_OUT + 1e-12
 
 
 @pytest.mark.parallel
@@ -293,6 +369,7 @@ def test_ring_msh_file_kept_and_rewritten_by_gmsh(shared_dir):
         finally:
             gmsh.finalize()
     COMM.Barrier()
+    checksum = mesh_identity(mesh)["checksum"]
     for stem in variants:
         again = read_mesh(os.path.join(shared_dir, stem + ".msh"))
         assert again.name == stem
@@ -300,6 +377,7 @@ def test_ring_msh_file_kept_and_rewritten_by_gmsh(shared_dir):
         assert again._global_label_size("ring") == 80
         for name in RING_FACE_NAMES:
             assert again._global_label_size(name) == mesh._global_label_size(name) == 40
+        assert mesh_identity(again)["checksum"] == checksum
 
 
 # -- import round trips -------------------------------------------------------------------

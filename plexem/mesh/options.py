@@ -4,8 +4,8 @@
   -mesh_box_faces nx,ny,nz          cells of the box (default 8,8,8)
   -mesh_box_lower x,y,z / -mesh_box_upper x,y,z  corners (default unit cube)
   -mesh_size h                      target edge length of the ring (default 0.0625 cm)
-  -mesh_ring_layout transfinite|unstructured  the ring's quadrilaterals in the xz plane: a
-                                    polar grid (default) or gmsh's unstructured ones
+  -mesh_ring_layout polar|perturbed  the ring's cross-section: the polar grid (default)
+                                    or the polar grid with pseudo-random vertex offsets
                                     (plexem.mesh.ring)
   -mesh_file path                   a .msh or any hexahedral mesh meshio reads
   -mesh_type ellipsoid              a truncated prolate ellipsoidal shell (plexem.mesh.ellipsoid):
@@ -41,7 +41,7 @@ def mesh_from_options(refinement=0, prefix="mesh_", default_type="box"):
         from plexem.mesh.ring import RING_LAYOUTS, create_ring
 
         size = options.get_real(prefix + "size", 0.0625, positive=True)
-        layout = options.get_string(prefix + "ring_layout", "transfinite",
+        layout = options.get_string(prefix + "ring_layout", "polar",
                                     choices=RING_LAYOUTS)
         return create_ring(size=size / scale, layout=layout)
     if kind == "ellipsoid":

@@ -1,38 +1,62 @@
-"""The ring (annulus) test geometry: an all-hexahedral gmsh mesh, structured or not.
+"""The ring (annulus) test geometry: an all-hexahedral mesh built from numpy arrays.
 
-The annulus inner_radius <= r <= outer_radius lies in the xz plane and is extruded along
-y from 0 to ``height``.  gmsh (on rank 0 only) meshes the annulus with quadrilaterals and
-extrudes them in layers into hexahedra; the .msh file it writes is read back through
-``read_mesh``, so every ring also exercises the importer.  Two layouts of the annulus:
+The annulus inner_radius <= r <= outer_radius lies in the xz plane (x = r cos t,
+z = r sin t: the angle t increases from +x towards +z) and is extruded along y from 0 to
+``height`` in equal layers.  Rank 0 computes the vertices and hexahedra (no mesher, so the
+same arguments give the same vertices on every machine and any number of ranks), builds
+the DMPlex with ``dm_from_cells``, labels it and distributes it like every other mesh.
+Two layouts of the cross-section, both with ``ring_divisions(size)`` cells radially and
+around (and the same along y):
 
-- ``transfinite`` (the default): four transfinite quarter-annulus surfaces, so the
-  quadrilaterals form a polar grid (nested under halving of ``size``);
-- ``unstructured``: one surface meshed by gmsh's Frontal-Delaunay triangulation recombined
-  by Blossom into quadrilaterals and smoothed (irregular vertex valences), each size an
-  independent mesh: the "unstructured hexahedral meshes" of the paper's section 4.1.
-  On a polar grid a P0 pressure can converge faster than its first order for a while (the
-  cell centres of a regular grid are superconvergence points); an unstructured sequence
-  shows the rates a general mesh gets.
+- ``polar`` (the default): the polar grid, vertices at r_i = inner_radius + i dr and
+  t_j = j dt (equal spacings);
+- ``perturbed``: the polar grid with every vertex of the cross-section moved by a
+  pseudo-random offset, radially by at most PERTURBATION dr and around by at most
+  PERTURBATION dt (uniformly distributed); the vertices on the inner and outer circles
+  move only around, so they stay on their circles.  The offsets are the same in every
+  layer along y, so every cell is a prism along y.  They come from numpy's PCG64
+  generator (``numpy.random.default_rng``, whose stream is specified and machine
+  independent) seeded with PERTURBATION_SEED and the divisions, so each refinement level
+  is an independent perturbation (not nested).  It stands for the paper's sequence of
+  "unstructured hexahedral meshes" (section 4.1): irregular cells, no two neighbours
+  alike, although every interior vertex of the cross-section still has four cells
+  around it.  How the ring's manufactured solution converges on each layout is in
+  docs/results/mms_ring.
+
+Every ring carries ``mesh.generator`` = "plexem.mesh.ring LAYOUT VERSION" (see
+plexem.mesh.identity), with RING_CONSTRUCTION_VERSION bumped whenever the same arguments
+would give other vertices.
 """
 
 import math
 import os
-import tempfile
 
-from plexem.mesh.core import MeshError
-from plexem.mesh.importer import read_mesh
+import numpy as np
+
+from plexem.mesh.build import (
+    boundary_faces,
+    distribute,
+    dm_from_cells,
+    face_centroids,
+    label_points,
+)
+from plexem.mesh.core import Mesh, MeshError
 from plexem.petsc import init
 
 PETSc = init()
 
 RING_FACE_NAMES = ("inner", "outer", "bottom", "top")
-RING_LAYOUTS = ("transfinite", "unstructured")
-# Frontal-Delaunay triangles recombined by Blossom into quadrilaterals, 10 smoothing
-# passes.  Measured (smallest scaled Jacobian at sizes 0.125, 0.0625, 0.03125): 0.76, 0.72,
-# 0.71; gmsh's Frontal-Delaunay for quadrilaterals (Mesh.Algorithm 8) instead degrades with
-# refinement (0.20, 0.11, 0.06), and simple recombination leaves triangles (wedges).
-_UNSTRUCTURED_OPTIONS = (("Mesh.Algorithm", 6), ("Mesh.RecombinationAlgorithm", 1),
-                         ("Mesh.Smoothing", 10))
+RING_LAYOUTS = ("polar", "perturbed")
+# The version of the construction, part of mesh.generator: bump it whenever the same
+# arguments would give other vertices (other spacings, offsets, seed or random stream).
+RING_CONSTRUCTION_VERSION = 1
+# Largest offset of a perturbed vertex, as a fraction of the grid spacing in its
+# direction (dr radially, dt around): large enough that no two neighbouring cells are
+# alike, small enough that every cell corner stays convex with a margin (the smallest
+# scaled Jacobians are in docs/results/mms_ring; 0.3 inverts cells).
+PERTURBATION = 0.2
+# Part of the perturbed layout's seed (with the divisions): changing it is a new version.
+PERTURBATION_SEED = 20240601
 
 
 def ring_divisions(size, height=0.25, inner_radius=0.25, outer_radius=0.5):
@@ -49,19 +73,12 @@ def ring_divisions(size, height=0.25, inner_radius=0.25, outer_radius=0.5):
     return cells(outer_radius - inner_radius), 4 * quarter, cells(height)
 
 
-def create_ring(size=0.0625, comm=None, height=0.25, inner_radius=0.25, outer_radius=0.5,
-                msh_path=None, layout="transfinite"):
-    """The ring mesh named 'ring', distributed over ``comm``.
+def ring_generator(layout):
+    """The ``mesh.generator`` string of a ring of ``layout``."""
+    return f"plexem.mesh.ring {layout} {RING_CONSTRUCTION_VERSION}"
 
-    Hexahedra of edge length about ``size`` (see ``ring_divisions``, which also gives the
-    layers along y of the ``unstructured`` layout; halving ``size`` gives about 8 times
-    more cells), laid out as ``layout`` says (module doc).  Face labels: ``inner``
-    (r = inner_radius), ``outer`` (r = outer_radius), ``bottom`` (y = 0), ``top``
-    (y = height); cell label ``ring``.
-    The gmsh file is written to ``msh_path`` (kept) or to a temporary directory (removed).
-    """
-    comm = comm or PETSc.COMM_WORLD
-    mpi = comm.tompi4py()
+
+def _validate(size, height, inner_radius, outer_radius, layout):
     if not (size > 0 and height > 0 and 0 < inner_radius < outer_radius):
         raise MeshError(f"ring: need size > 0, height > 0 and 0 < inner_radius < "
                         f"outer_radius; got size={size}, height={height}, "
@@ -69,120 +86,151 @@ def create_ring(size=0.0625, comm=None, height=0.25, inner_radius=0.25, outer_ra
     if layout not in RING_LAYOUTS:
         raise MeshError(f"ring: layout must be one of {', '.join(RING_LAYOUTS)}; got "
                         f"'{layout}'")
+
+
+def cross_section(divisions, inner_radius=0.25, outer_radius=0.5, layout="polar"):
+    """Polar coordinates (r, t) of the cross-section's vertices, two (n_theta, n_r + 1)
+    arrays indexed [around, radial] (module docstring)."""
+    n_r, n_theta, _ = divisions
+    dr = (outer_radius - inner_radius) / n_r
+    dt = 2.0 * math.pi / n_theta
+    i = np.arange(n_r + 1, dtype=np.float64)
+    j = np.arange(n_theta, dtype=np.float64)
+    r = np.broadcast_to(inner_radius + i * dr, (n_theta, n_r + 1)).copy()
+    t = np.broadcast_to((j * dt)[:, None], (n_theta, n_r + 1)).copy()
+    r[:, -1] = outer_radius  # exactly, not inner_radius + n_r dr
+    if layout == "perturbed":
+        rng = np.random.default_rng([PERTURBATION_SEED, n_r, n_theta])
+        radial = rng.uniform(-1.0, 1.0, size=(n_theta, n_r + 1))
+        around = rng.uniform(-1.0, 1.0, size=(n_theta, n_r + 1))
+        radial[:, [0, -1]] = 0.0  # the boundary vertices stay on their circles
+        r += PERTURBATION * dr * radial
+        t += PERTURBATION * dt * around
+    return r, t
+
+
+def ring_arrays(size=0.0625, height=0.25, inner_radius=0.25, outer_radius=0.5,
+                layout="polar"):
+    """(points (n x 3), hexahedra (m x 8, VTK order), faces {label: quads (k x 4)}) of
+    the ring; any rank may call it (no MPI)."""
+    _validate(size, height, inner_radius, outer_radius, layout)
     divisions = ring_divisions(size, height, inner_radius, outer_radius)
-    tmpdir = None
+    n_r, n_theta, n_y = divisions
+    r, t = cross_section(divisions, inner_radius, outer_radius, layout)
+    y = np.linspace(0.0, height, n_y + 1)
+    plane = n_theta * (n_r + 1)  # vertices per layer
+    # Vertex (j around, i radial, layer l): l * plane + j * (n_r + 1) + i.
+    x2 = np.column_stack([(r * np.cos(t)).ravel(), (r * np.sin(t)).ravel()])
+    points = np.empty((n_y + 1, plane, 3))
+    points[:, :, 0] = x2[:, 0]
+    points[:, :, 1] = y[:, None]
+    points[:, :, 2] = x2[:, 1]
+    points = points.reshape(-1, 3)
+    jj, ii = np.meshgrid(np.arange(n_theta), np.arange(n_r), indexing="ij")
+    jn = (jj + 1) % n_theta
+
+    def vid(j, i):
+        return (j * (n_r + 1) + i).ravel()
+
+    # Counter-clockwise seen from +y (the extrusion direction): angle first, then radius,
+    # so the hexahedra have positive Jacobians in the VTK order.
+    quads = np.column_stack([vid(jj, ii), vid(jn, ii), vid(jn, ii + 1), vid(jj, ii + 1)])
+    layers = (np.arange(n_y) * plane)[:, None, None]
+    hexes = np.concatenate([quads[None] + layers, quads[None] + layers + plane], axis=2)
+    hexes = hexes.reshape(-1, 8)
+    j = np.arange(n_theta)
+    jn1 = (j + 1) % n_theta
+    faces = {"bottom": quads, "top": quads + n_y * plane}
+    for name, i in (("inner", 0), ("outer", n_r)):
+        edge = np.column_stack([vid(j, i), vid(jn1, i)])
+        faces[name] = np.concatenate([np.column_stack([edge + k * plane,
+                                                       edge[:, ::-1] + (k + 1) * plane])
+                                      for k in range(n_y)])
+    return points, hexes, faces
+
+
+def create_ring(size=0.0625, comm=None, height=0.25, inner_radius=0.25, outer_radius=0.5,
+                msh_path=None, layout="polar"):
+    """The ring mesh named 'ring', distributed over ``comm``.
+
+    Hexahedra of edge length about ``size`` (``ring_divisions``: halving ``size`` gives
+    about 8 times more cells), laid out as ``layout`` says (module docstring).  Face
+    labels: ``inner`` (r = inner_radius), ``outer`` (r = outer_radius), ``bottom``
+    (y = 0), ``top`` (y = height); cell label ``ring``.  With ``msh_path`` (read on rank 0
+    only) the same mesh is also written there as a gmsh 4.1 file with those physical
+    groups (the mesh itself is built from the arrays, not read back).
+    """
+    comm = comm or PETSc.COMM_WORLD
+    mpi = comm.tompi4py()
+    _validate(size, height, inner_radius, outer_radius, layout)
+    points = np.zeros((0, 3))
+    hexes = np.zeros((0, 8), dtype=np.int64)
     error = None
     if mpi.rank == 0:
-        if msh_path is None:
-            tmpdir = tempfile.TemporaryDirectory(prefix="plexem-ring-")
-            msh_path = os.path.join(tmpdir.name, "ring.msh")
-        try:
-            _write_ring_msh(os.fspath(msh_path), divisions, height, inner_radius,
-                            outer_radius, None if layout == "transfinite" else size)
-        except Exception as exc:  # gmsh raises plain Exceptions; other ranks must not hang
-            error = f"ring: gmsh failed to build the ring mesh: {type(exc).__name__}: {exc}"
+        points, hexes, faces = ring_arrays(size, height, inner_radius, outer_radius, layout)
+        if msh_path is not None:
+            try:
+                write_ring_msh(os.fspath(msh_path), points, hexes, faces)
+            except Exception as exc:  # gmsh raises plain Exceptions; other ranks must not hang
+                error = (f"ring: gmsh failed to write '{msh_path}': {type(exc).__name__}: "
+                         f"{exc}")
     error = mpi.bcast(error, root=0)
-    try:
-        if error:
-            raise MeshError(error)
-        # Only rank 0 reads the file; the other ranks' path is not used.
-        return read_mesh(msh_path if mpi.rank == 0 else "", comm=comm, name="ring")
-    finally:
-        if tmpdir is not None:
-            tmpdir.cleanup()
+    if error:
+        raise MeshError(error)
+    dm = dm_from_cells(hexes, points, comm)
+    # Created on every rank in the same order, so each label exists everywhere.
+    for name in RING_FACE_NAMES + ("ring",):
+        dm.createLabel(name)
+    if mpi.rank == 0:
+        _label_ring(dm, height, inner_radius, outer_radius)
+    distribute(dm)
+    mesh = Mesh(dm, name="ring")
+    mesh.generator = ring_generator(layout)
+    return mesh
 
 
-def _write_ring_msh(path, divisions, height, r_in, r_out, unstructured_size=None):
-    """Rank 0: mesh the ring with gmsh's built-in kernel and write it to ``path``
-    (transfinite quarters, or with ``unstructured_size`` one unstructured annulus)."""
+def _label_ring(dm, height, r_in, r_out):
+    """Rank 0: the face labels by position (the faces of y = 0 and y = height; the other
+    boundary faces by the radius of their centroid) and the cell label 'ring'."""
+    faces = boundary_faces(dm)
+    c = face_centroids(dm, faces)
+    tol = 1e-9 * max(height, r_out)
+    bottom = np.abs(c[:, 1]) < tol
+    top = np.abs(c[:, 1] - height) < tol
+    side = ~(bottom | top)
+    inner = side & (np.hypot(c[:, 0], c[:, 2]) < 0.5 * (r_in + r_out))
+    for name, mask in (("bottom", bottom), ("top", top), ("inner", inner),
+                       ("outer", side & ~inner)):
+        label_points(dm, name, faces[mask])
+    label_points(dm, "ring", np.arange(*dm.getHeightStratum(0)))
+
+
+def write_ring_msh(path, points, hexes, faces):
+    """Rank 0: write the ring's arrays (``ring_arrays``) with gmsh to ``path`` (gmsh 4.1,
+    binary) with the physical groups inner, outer, bottom, top (quadrilaterals) and ring
+    (hexahedra)."""
     import gmsh
 
-    n_r, n_theta, n_y = divisions
-    own_session = not gmsh.isInitialized()
-    if own_session:
-        # No config files (a user's gmshrc must not change the mesh); leave SIGINT alone.
+    own = not gmsh.isInitialized()
+    if own:
+        # No config files (a user's gmshrc must not change the file); leave SIGINT alone.
         gmsh.initialize(readConfigFiles=False, interruptible=False)
-    saved = {}  # gmsh options changed here, restored for a session that outlives the call
     try:
         gmsh.option.setNumber("General.Terminal", 0)
         gmsh.model.add("plexem_ring")
-        geo = gmsh.model.geo
-        centre = geo.addPoint(0, 0, 0)
-        angles = [0.5 * math.pi * k for k in range(4)]
-        # Points (r cos a, 0, r sin a): the angle increases from +x towards +z.
-        lc = unstructured_size or 0.0  # 0: no point size (transfinite curves decide)
-        inner = [geo.addPoint(r_in * math.cos(a), 0, r_in * math.sin(a), lc) for a in angles]
-        outer = [geo.addPoint(r_out * math.cos(a), 0, r_out * math.sin(a), lc) for a in angles]
-        inner_arcs = [geo.addCircleArc(inner[k], centre, inner[(k + 1) % 4])
-                      for k in range(4)]
-        outer_arcs = [geo.addCircleArc(outer[k], centre, outer[(k + 1) % 4])
-                      for k in range(4)]
-        surfaces = []
-        if unstructured_size is None:
-            radials = [geo.addLine(inner[k], outer[k]) for k in range(4)]
-            for k in range(4):
-                # Inner arc with increasing angle first: the loop turns clockwise in the
-                # (x, z) plane, so the surface normal is +y, the extrusion direction, and
-                # the extruded hexahedra have positive Jacobians in the VTK vertex order.
-                loop = geo.addCurveLoop([inner_arcs[k], radials[(k + 1) % 4],
-                                         -outer_arcs[k], -radials[k]])
-                surfaces.append(geo.addPlaneSurface([loop]))
-            for arc in inner_arcs + outer_arcs:
-                geo.mesh.setTransfiniteCurve(arc, n_theta // 4 + 1)
-            for line in radials:
-                geo.mesh.setTransfiniteCurve(line, n_r + 1)
-            for s in surfaces:
-                geo.mesh.setTransfiniteSurface(s)
-                geo.mesh.setRecombine(2, s)
-        else:
-            # The outer circle with decreasing angle (clockwise in (x, z): normal +y, as
-            # above), the inner circle a hole.
-            outer_loop = geo.addCurveLoop([-arc for arc in reversed(outer_arcs)])
-            inner_loop = geo.addCurveLoop(inner_arcs)
-            surfaces.append(geo.addPlaneSurface([outer_loop, inner_loop]))
-            geo.mesh.setRecombine(2, surfaces[0])
-            for name, value in _UNSTRUCTURED_OPTIONS + (("Mesh.MeshSizeMax",
-                                                         unstructured_size),):
-                saved[name] = gmsh.option.getNumber(name)
-                gmsh.option.setNumber(name, value)
-        extruded = geo.extrude([(2, s) for s in surfaces], 0, height, 0, numElements=[n_y],
-                               recombine=True)
-        geo.synchronize()
-        volumes = [tag for dim, tag in extruded if dim == 3]
-        groups = _classify_boundary(gmsh, volumes, height, r_in, r_out)
+        vol = gmsh.model.addDiscreteEntity(3)
+        gmsh.model.mesh.addNodes(3, vol, np.arange(1, len(points) + 1), points.ravel())
+        gmsh.model.mesh.addElementsByType(vol, 5, [], (hexes + 1).ravel())  # 8-node hex
         for name in RING_FACE_NAMES:
-            gmsh.model.addPhysicalGroup(2, groups[name], name=name)
-        gmsh.model.addPhysicalGroup(3, volumes, name="ring")
-        gmsh.model.mesh.generate(3)
+            surf = gmsh.model.addDiscreteEntity(2)
+            gmsh.model.mesh.addElementsByType(surf, 3, [], (faces[name] + 1).ravel())
+            gmsh.model.addPhysicalGroup(2, [surf], name=name)
+        gmsh.model.addPhysicalGroup(3, [vol], name="ring")
         gmsh.option.setNumber("Mesh.MshFileVersion", 4.1)
+        gmsh.option.setNumber("Mesh.Binary", 1)
         gmsh.write(path)
     finally:
-        for name, value in saved.items():
-            gmsh.option.setNumber(name, value)
-        if own_session:
+        if own:
             gmsh.finalize()
         else:
             gmsh.model.remove()
-
-
-def _classify_boundary(gmsh, volumes, height, r_in, r_out):
-    """Boundary surfaces of the ring's volumes by name, from their bounding boxes."""
-    tol = 1e-6 * max(r_out, height)
-    groups = {name: [] for name in RING_FACE_NAMES}
-    boundary = gmsh.model.getBoundary([(3, v) for v in volumes], combined=True,
-                                      oriented=False)
-    for _, tag in boundary:
-        xmin, ymin, zmin, xmax, ymax, zmax = gmsh.model.getBoundingBox(2, tag)
-        radius = max(abs(xmin), abs(xmax), abs(zmin), abs(zmax))
-        if ymax < tol:
-            groups["bottom"].append(tag)
-        elif ymin > height - tol:
-            groups["top"].append(tag)
-        elif abs(radius - r_in) < tol:
-            groups["inner"].append(tag)
-        elif abs(radius - r_out) < tol:
-            groups["outer"].append(tag)
-        else:
-            raise RuntimeError(f"boundary surface {tag} (bounding box {xmin}, {ymin}, "
-                               f"{zmin}, {xmax}, {ymax}, {zmax}) is not a ring face")
-    return groups
