@@ -131,6 +131,31 @@ def test_linear_field_reproduced_exactly():
     assert np.sqrt(err) < 1e-11
 
 
+def test_fields_at_gauss_points_are_exact_for_linear_fields():
+    # What one solver hands another: a linear vector field's values and gradient at the
+    # Gauss points, on distorted cells (plexem.fem.fields).
+    from plexem.fem.fields import gradients_at_points, values_at_points
+    from plexem.fem.reference import q1_basis
+
+    mesh = create_box((3, 2, 2), (0, 0, 0), (1, 0.5, 0.4))
+    x = mesh.coordinates
+    x[:, 0] += 0.1 * x[:, 1] ** 2 + 0.05 * x[:, 2]
+    space = FunctionSpace(mesh, [Field("u", "Q1", 3), Field("p", "P0", 1)])
+    A = np.array([[0.1, 0.2, -0.3], [0.0, 0.5, 0.1], [0.2, -0.1, 0.0]])
+    local = space.create_local_vec()
+    arr = local.getArray()
+    arr[space.field_offsets(0)[:, None] + np.arange(3)] = x @ A.T + 1.0
+    grads = gradients_at_points(space, arr, "u")
+    assert grads.shape == (mesh.num_cells, 8, 3, 3)
+    assert np.abs(grads - A).max(initial=0) < 1e-13
+    vals = values_at_points(space, arr, "u")
+    points = np.einsum("qa,cad->cqd", q1_basis(space.quadrature.points)[0],
+                       x[mesh.cell_vertices])
+    assert np.abs(vals - (points @ A.T + 1.0)).max(initial=0) < 1e-13
+    with pytest.raises(ValueError, match="not Q1"):
+        gradients_at_points(space, arr, "p")
+
+
 def test_boundary_face_areas(box):
     space = FunctionSpace(box, [Field("u", "Q1", 1)])
     ext = np.subtract(UPPER, LOWER)

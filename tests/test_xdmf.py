@@ -355,3 +355,28 @@ def test_read_xdmf_rejects_broken_files(mesh, shared_dir):
         out.write(grid.format(h5=h5name))
     with pytest.raises(ValueError, match="is not a dataset"):
         read_xdmf(stem + "-nodata.xdmf")
+
+
+@pytest.mark.parallel
+def test_a_restart_goes_on_with_the_series(mesh, shared_dir):
+    # A run wrote steps 0, 0.25 and 1; its restart from a checkpoint at t = 0.5 keeps the
+    # steps up to 0.5 (the later one was computed after the checkpoint and is redone).
+    path = os.path.join(shared_dir, "resumed.xdmf")
+    write_series(mesh, path)
+    with XDMFWriter(path, mesh, resume_after=0.5) as writer:
+        assert writer.times == [0.0, 0.25]
+        for t in (0.75, 1.5):
+            writer.write(t, all_fields(mesh, t))
+    mesh.comm.barrier()
+    series = read_xdmf(path)
+    assert list(series.times) == [0.0, 0.25, 0.75, 1.5]
+    for step, t in enumerate(series.times):
+        np.testing.assert_allclose(series.field("vertex_scalar", step),
+                                   scalar(series.geometry, t), rtol=1e-14)
+        np.testing.assert_allclose(series.field("cell_vector", step),
+                                   vector(centroids(series.geometry, series.topology), t),
+                                   rtol=1e-14)
+    # A series of another mesh is not continued.
+    other = create_box((2, 2, 2))
+    with pytest.raises(ValueError, match="another mesh"):
+        XDMFWriter(path, other, resume_after=0.5)

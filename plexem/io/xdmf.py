@@ -81,7 +81,7 @@ def _raise_collectively(comm, message, exc_type=ValueError):
     _raise_first(comm.allgather(message) if comm.size > 1 else [message], exc_type)
 
 
-def _owned_cells(mesh):
+def owned_cells(mesh):
     """Mask of the local cells this rank owns: those that are not leaves of the point SF."""
     owned = getattr(mesh, "cell_owned", None)
     if owned is not None:
@@ -138,8 +138,9 @@ class _Layout:
             dset[self.rows] = values
 
 
-def _open_h5(path, comm):
-    """Open ``path`` for writing: with the MPI-IO driver on several ranks, serially on one."""
+def _open_h5(path, comm, mode="w"):
+    """Open ``path`` for writing (``mode`` "w", or "r+" to go on with an existing file): with
+    the MPI-IO driver on several ranks, serially on one."""
     import h5py
 
     kwargs = {}
@@ -153,9 +154,21 @@ def _open_h5(path, comm):
     try:
         # Without the lock a ParaView (or read_xdmf) in another process can read the steps
         # already flushed while the run goes on; HDF5 would otherwise refuse to open it.
-        return h5py.File(path, "w", locking=False, **kwargs)
+        return h5py.File(path, mode, locking=False, **kwargs)
     except TypeError:  # h5py < 3.5 has no locking argument
-        return h5py.File(path, "w", **kwargs)
+        return h5py.File(path, mode, **kwargs)
+
+
+def _rows_by_position(stored, points):
+    """Row of ``stored`` (n x 3) holding each of ``points`` (the same points, rounded to
+    1e-9 of the extent); ValueError if one is missing."""
+    scale = 1e-9 * max(1.0, float(np.abs(stored).max()) if len(stored) else 1.0)
+    lookup = {tuple(k): i for i, k in enumerate(np.rint(stored / scale).astype(np.int64))}
+    keys = np.rint(np.asarray(points) / scale).astype(np.int64)
+    rows = np.array([lookup.get(tuple(k), -1) for k in keys], dtype=np.int64)
+    if (rows < 0).any():
+        raise ValueError("the file's mesh does not hold every point of this mesh")
+    return rows
 
 
 def _umask():
@@ -209,7 +222,7 @@ class XDMFWriter:
     context manager.  Attributes: ``path``, ``h5_path``, ``times`` (list of written times).
     """
 
-    def __init__(self, path, mesh):
+    def __init__(self, path, mesh, resume_after=None):
         self.comm = mesh.comm
         self._h5 = None
         path = os.fspath(path)
@@ -229,18 +242,24 @@ class XDMFWriter:
         self._h5_name = os.path.basename(self.h5_path)
         self.name = getattr(mesh, "name", "mesh")
         self._nlocal = {"vertex": len(mesh.coordinates), "cell": len(mesh.cell_vertices)}
-        self._layouts = {
-            "vertex": _Layout(self.comm, mesh.vertex_global, mesh.vertex_owned,
-                              mesh.num_global_vertices, "vertices"),
-            "cell": _Layout(self.comm, mesh.cell_global, _owned_cells(mesh),
-                            mesh.num_global_cells, "cells"),
-        }
-        self._rows = {loc: lay.total for loc, lay in self._layouts.items()}
         self.times = []
         # Per step: (time, [(name, location, attribute type, stored components, h5 path)]).
         self._steps = []
         # Field name -> (location, components given), fixed by the first step that has it.
         self._kinds = {}
+        self._next_index = 0  # the number of the next step's HDF5 group
+        resume = resume_after is not None and self.comm.bcast(
+            os.path.exists(self.h5_path) and os.path.exists(self.path), root=0)
+        if resume:
+            self._resume(mesh, float(resume_after))
+            return
+        self._layouts = {
+            "vertex": _Layout(self.comm, mesh.vertex_global, mesh.vertex_owned,
+                              mesh.num_global_vertices, "vertices"),
+            "cell": _Layout(self.comm, mesh.cell_global, owned_cells(mesh),
+                            mesh.num_global_cells, "cells"),
+        }
+        self._rows = {loc: lay.total for loc, lay in self._layouts.items()}
         # An XDMF left by an earlier run would name datasets that truncating the HDF5 file
         # removes: take it away first, so that no XDMF ever points at missing data.
         if self.comm.rank == 0:
@@ -259,6 +278,59 @@ class XDMFWriter:
         for key, value in mesh_identity(mesh).items():
             h5["mesh"].attrs[key] = value
         h5.flush()
+        self._write_xdmf()
+
+    def _resume(self, mesh, after):
+        """Go on with the series an earlier run of this mesh left (a restart): its steps up
+        to time ``after`` are kept, later ones (computed after the checkpoint) removed, and
+        new steps are written in the file's own vertex and cell order, matched by
+        coordinates, so the restart may run on another number of ranks."""
+        import h5py
+
+        identity = mesh_identity(mesh)
+        info = error = None
+        if self.comm.rank == 0:
+            try:
+                with h5py.File(self.h5_path, "r", locking=False) as h5:
+                    stored = {k: h5["mesh"].attrs.get(k) for k in ("checksum", "cells")}
+                    if str(stored["checksum"]) != identity["checksum"]:
+                        raise ValueError(f"{self.h5_path} holds another mesh; cannot go on "
+                                         "with its series")
+                    geometry = h5["mesh/geometry"][...]
+                    topology = h5["mesh/topology"][...]
+                    steps = []
+                    for key in sorted(h5.get("steps", {})):
+                        group = h5["steps"][key]
+                        fields = [(name, str(d.attrs["location"]), int(d.attrs["components"]),
+                                   d.shape[1]) for name, d in group.items()]
+                        steps.append((key, float(group.attrs["time"]), fields))
+                info = (geometry, geometry[topology].mean(axis=1), steps)
+            except (OSError, KeyError, ValueError) as exc:
+                error = f"cannot go on with {self.h5_path}: {exc}"
+        _raise_collectively(self.comm, self.comm.bcast(error, root=0) if self.comm.size > 1
+                            else error)
+        geometry, centroids, steps = self.comm.bcast(info, root=0)
+        rows_v = _rows_by_position(geometry, mesh.coordinates)
+        rows_c = _rows_by_position(centroids, mesh.coordinates[mesh.cell_vertices].mean(axis=1))
+        self._layouts = {
+            "vertex": _Layout(self.comm, rows_v, mesh.vertex_owned, len(geometry), "vertices"),
+            "cell": _Layout(self.comm, rows_c, owned_cells(mesh), len(centroids), "cells")}
+        self._rows = {loc: lay.total for loc, lay in self._layouts.items()}
+        self.comm.barrier()
+        self._h5 = _open_h5(self.h5_path, self.comm, mode="r+")
+        for key, time, fields in steps:
+            if time > after * (1 + 1e-12) + 1e-12:
+                del self._h5["steps"][key]  # collective: every rank deletes the same groups
+                continue
+            entries = []
+            for name, location, ncomp, stored in fields:
+                atype = _KINDS[ncomp][0]
+                entries.append((name, location, atype, stored, f"/steps/{key}/{name}"))
+                self._kinds.setdefault(name, (location, ncomp))
+            self._steps.append((time, entries))
+            self.times.append(time)
+            self._next_index = int(key) + 1
+        self._h5.flush()
         self._write_xdmf()
 
     # -- validation -------------------------------------------------------------------------
@@ -365,7 +437,8 @@ class XDMFWriter:
         if self._h5 is None:
             raise ValueError(f"{self.path}: write() after close()")
         value, prepared, order = self._prepare(time, fields)
-        step = len(self._steps)
+        step = self._next_index
+        self._next_index += 1
         group_path = f"steps/{step:06d}"
         group = self._h5.create_group(group_path)
         group.attrs["time"] = value

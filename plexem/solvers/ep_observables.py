@@ -60,6 +60,18 @@ class ActivationTimes:
         out[self.solver.owned_vertices] = np.where(np.isinf(self.times), np.nan, self.times)
         return out
 
+    def last_time(self):
+        """The time of the last update (None before the first)."""
+        return self._t
+
+    def restore(self, vertex_times, t):
+        """Continue from a checkpoint: ``vertex_times`` as vertex_field gave them (NaN: not
+        activated), ``t`` the time of the last update; the solver holds that state."""
+        times = np.asarray(vertex_times, dtype=float)[self.solver.owned_vertices]
+        self.times = np.where(np.isnan(times), np.inf, times)
+        self._v = self.solver.owned_state()[:, 0].copy()
+        self._t = float(t)
+
     def all_activated(self):
         return self.solver.mesh.comm.allreduce(int(np.isinf(self.times).sum())) == 0
 
