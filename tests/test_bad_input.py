@@ -74,3 +74,114 @@ def test_unknown_experiment():
 ])
 def test_bad_option_values(opt, val, needle):
     _fails([*BASE, opt, val], opt, needle)
+
+
+# -- options files -----------------------------------------------------------------------------
+def test_missing_options_file(tmp_path):
+    r = _fails(["-options_file", "run/nonexistent.opts", "-output_dir", str(tmp_path)],
+               "-options_file run/nonexistent.opts", "no such file")
+    assert "error code" not in r.stderr, r.stderr
+
+
+def test_missing_options_file_named_in_another(tmp_path):
+    outer = tmp_path / "outer.opts"
+    missing = str(tmp_path / "nowhere.opts")
+    outer.write_text(f"-experiment poisson_mms\n# solver settings\n-options_file {missing}\n")
+    r = _fails(["-options_file", str(outer), "-output_dir", str(tmp_path)],
+               missing, "no such file", f"named in {outer}")
+    assert "error code" not in r.stderr, r.stderr
+
+
+def test_options_file_that_is_a_directory(tmp_path):
+    _fails(["-options_file", "run", "-output_dir", str(tmp_path)], "-options_file run",
+           "is a directory")
+
+
+def test_options_file_without_a_name():
+    _fails(["-experiment", "poisson_mms", "-options_file"], "-options_file", "file name")
+
+
+def test_unreadable_options_file():
+    # Root reads any file: then the run is made as 'nobody', for whom the file is unreadable.
+    import os
+    import pwd
+    import shutil
+    import subprocess
+    import sys
+    import tempfile
+
+    from helpers import ROOT
+
+    user = pwd.getpwnam("nobody").pw_name if os.geteuid() == 0 else None
+    folder = tempfile.mkdtemp()
+    try:
+        os.chmod(folder, 0o755)
+        path = os.path.join(folder, "secret.opts")
+        with open(path, "w") as fh:
+            fh.write("-experiment poisson_mms\n")
+        os.chmod(path, 0)
+        r = subprocess.run([sys.executable, "-m", "plexem", "-options_file", path], cwd=ROOT,
+                           capture_output=True, text=True, timeout=120, user=user)
+    finally:
+        shutil.rmtree(folder)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr, r.stderr
+    assert path in r.stderr and "cannot read it" in r.stderr, r.stderr
+
+
+# -- options checked before the run -------------------------------------------------------------
+def _steps_shown(stdout):
+    """The time steps a -*_ts_monitor printed ('N TS dt ...', N > 0: a completed step)."""
+    return [line for line in stdout.splitlines()
+            if " TS dt " in line and not line.lstrip().startswith("0 TS")]
+
+
+# A monodomain run of 10^5 steps: a misspelt option must stop it before its time loop.
+LONG_EP = ["-options_file", "run/monodomain.opts", "-mesh_box_faces", "4,4,1",
+           "-t_end", "3000", "-output_every", "0", "-ep_ts_monitor"]
+
+
+@pytest.mark.parametrize("opt", [
+    "-temprature",  # the experiment's own option
+    "-mech_load_steps",  # a solver prefix this experiment has no solver for
+    "-ep_ksp_typo",  # a prefixed option of the EP solver
+    "-ep_sub_pc_typ",  # block Jacobi's sub-solver, read only when the solver is set up
+])
+def test_misspelt_option_stops_the_run_before_its_time_steps(tmp_path, opt):
+    r = _fails([*LONG_EP, opt, "4", "-output_dir", str(tmp_path)], opt, "unknown or unused")
+    assert _steps_shown(r.stdout) == [], r.stdout[-2000:]
+
+
+def test_options_read_when_the_solver_is_set_up_or_ends_are_not_flagged(tmp_path):
+    # Block Jacobi's sub-solver is read at the first linear solve, -ep_ts_view when the run
+    # ends: neither may count as unused before.
+    r = run_plexem(["-options_file", "run/cv_strip.opts", "-cv_length", "1", "-cv_points",
+                    "0.4,0.6", "-ep_sub_pc_type", "ilu", "-ep_ts_view",
+                    "-output_dir", str(tmp_path)])
+    assert r.returncode == 0, r.stderr
+    assert "TS Object" in r.stdout
+
+
+@pytest.mark.parametrize("opt", ["-beam_presure", "-mech_ksp_typo"])
+def test_misspelt_option_stops_the_mechanics_before_its_first_level(tmp_path, opt):
+    r = _fails(["-options_file", "run/beam.opts", "-mesh_box_faces", "10,1,1",
+                "-beam_refinements", "2", opt, "1", "-output_dir", str(tmp_path)], opt)
+    assert "[beam] level" not in r.stdout, r.stdout
+
+
+def test_misspelt_fibre_solver_option(tmp_path):
+    r = _fails(["-options_file", "run/lv_fibres.opts", "-ellipsoid_preset", "benchmark",
+                "-mesh_size", "2", "-fib_ksp_typo", "1", "-output_dir", str(tmp_path)],
+               "-fib_ksp_typo")
+    assert "[lv_fibres]" not in r.stdout and not (tmp_path / "summary.json").exists()
+
+
+@pytest.mark.parametrize("ranks", [1, 2])
+def test_misspelt_single_cell_option_stops_its_time_steps(tmp_path, ranks):
+    # On 2 ranks rank 0 integrates alone: the others must stop with it, not wait.
+    r = run_plexem(["-options_file", "run/single_cell.opts", "-cell_ts_monitor",
+                    "-cell_ts_typo", "1", "-output_dir", str(tmp_path)], ranks=ranks,
+                   timeout=300)
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert "Traceback" not in r.stderr and r.stderr.count("-cell_ts_typo") == 1, r.stderr
+    assert _steps_shown(r.stdout) == [], r.stdout[-2000:]
