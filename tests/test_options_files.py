@@ -1,0 +1,143 @@
+"""Every options file in run/ runs to the end through the command line, as shipped but for the
+options that shorten it (named per case), and with the unused-options checks on: a shipped
+setting that no solver reads, or that PETSc reads only late, would stop it.
+
+The solver-settings files (ep*.opts, mech*.opts) run through an experiment that includes
+them.  Runs on 2 ranks only where no other test runs that solver set-up through the command
+line on 2 ranks (the option checks are collective).
+"""
+
+import os
+import shlex
+from dataclasses import dataclass
+
+import numpy as np
+import pytest
+from helpers import ROOT, run_plexem, summary
+
+# Being reworked: the ring MMS meshes and the paper-amplitude run.
+MMS_REWORK = ("run/mms_ring.opts and run/mms_ring_paper.opts are being reworked together "
+              "with the ring meshes")
+
+
+@dataclass
+class Case:
+    name: str
+    files: tuple  # the options files this case runs (their names in run/), the first on the
+    #               command line and any later ones after it
+    shorten: tuple = ()  # options that make it cheaper than as shipped
+    ranks: int = 1
+    complete: bool = True  # the ring MMS: whether every level converges
+    xfail: str = ""
+
+    def args(self):
+        out = []
+        for f in self.files:
+            out += ["-options_file", f"run/{f}"]
+        return out + list(self.shorten)
+
+
+COARSE_BEAM = ("-mesh_box_faces", "10,1,1", "-beam_refinements", "2")
+CASES = [
+    # The coarse cantilever (the shipped mesh is the benchmark's resolution).
+    Case("beam", ("beam.opts",), COARSE_BEAM),
+    Case("beam_mech_direct", ("beam.opts", "mech_direct.opts"), COARSE_BEAM),
+    # The fieldsplit + GAMG mechanics, whose sub-solvers read their options at set-up.
+    Case("beam_mech", ("beam.opts", "mech.opts"),
+         ("-mesh_box_faces", "10,1,1", "-beam_refinements", "1"), ranks=2),
+    Case("beam_mech_lagged_lu", ("beam.opts", "mech_lagged_lu.opts"), COARSE_BEAM),
+    # LDL^T needs a symmetric Jacobian: the ring MMS has no follower pressure (the
+    # cantilever has); neo-Hookean and 2 levels make it cheap.
+    Case("mms_ring_cholesky", ("mms_ring.opts", "mech_cholesky.opts"),
+         ("-mech_material", "neo_hookean", "-mms_refinements", "2"), xfail=MMS_REWORK),
+    Case("mms_ring", ("mms_ring.opts",), ("-mms_refinements", "2"), xfail=MMS_REWORK),
+    # The paper's amplitude: a level fails to converge, the run records it and ends well.
+    Case("mms_ring_paper", ("mms_ring_paper.opts",), complete=False, xfail=MMS_REWORK),
+    # A 2 cm strip with the probes near its middle.
+    Case("cv_strip", ("cv_strip.opts",), ("-cv_length", "2", "-cv_points", "0.9,1.1")),
+    # The paper's EP solver: fieldsplit + GAMG, set up at the first Newton iteration.
+    Case("cv_strip_ep_paper", ("cv_strip.opts", "ep_paper.opts"),
+         ("-cv_length", "2", "-cv_points", "0.9,1.1"), ranks=2),
+    # A coarser ventricle (the paper's geometry).
+    Case("lv_fibres", ("lv_fibres.opts",), ("-mesh_size", "0.42"), ranks=2),
+    # 3 ms instead of 30 (the stimulated nodes activate) on a coarser slab.
+    Case("monodomain", ("monodomain.opts",),
+         ("-t_end", "3", "-mesh_box_faces", "16,16,2")),
+    Case("poisson_mms", ("poisson_mms.opts",), ("-poisson_refinements", "3")),
+    Case("poisson_ring", ("poisson_ring.opts",)),
+    Case("single_cell", ("single_cell.opts",)),
+]
+
+
+# Per experiment, the summary.json entries that must be finite numbers at the end.
+FIGURES = {
+    "beam": ("tip_position",),
+    "mms_ring": ("error_pi_l2", "error_p_l2", "error_u_h1"),
+    "cv_strip": ("conduction_velocity",),
+    "lv_fibres": ("helix_angle_deg",),
+    "monodomain": ("activation_time.min", "activation_time.max", "newton_per_step"),
+    "poisson_mms": ("rate_l2", "rate_h1"),
+    "single_cell": ("apd_ms",),
+}
+
+
+def _included(path, seen=None):
+    """The options files ``path`` names with -options_file, recursively (paths from ROOT)."""
+    seen = set() if seen is None else seen
+    with open(os.path.join(ROOT, path)) as fh:
+        for line in fh:
+            tokens = shlex.split(line.split("#", 1)[0])
+            if len(tokens) > 1 and tokens[0].lower() == "-options_file" and \
+                    tokens[1] not in seen:
+                seen.add(tokens[1])
+                _included(tokens[1], seen)
+    return seen
+
+
+def _experiment(path, name=None):
+    """The -experiment that ``path`` sets, its included files read in place (the last
+    one set wins, as in PETSc)."""
+    with open(os.path.join(ROOT, path)) as fh:
+        for line in fh:
+            tokens = shlex.split(line.split("#", 1)[0])
+            if len(tokens) == 2 and tokens[0].lower() == "-options_file":
+                name = _experiment(tokens[1], name)
+            elif len(tokens) == 2 and tokens[0].lower() == "-experiment":
+                name = tokens[1]
+    return name
+
+
+def _param(case):
+    marks = [pytest.mark.xfail(strict=True, reason=case.xfail)] if case.xfail else []
+    return pytest.param(case, id=f"{case.name}-np{case.ranks}", marks=marks)
+
+
+def test_every_options_file_has_a_case():
+    shipped = {f for f in os.listdir(os.path.join(ROOT, "run")) if f.endswith(".opts")}
+    covered = set()
+    for case in CASES:
+        for f in case.files:
+            covered.add(f)
+            if os.path.exists(os.path.join(ROOT, "run", f)):
+                covered |= {os.path.basename(p) for p in _included(f"run/{f}")}
+    assert shipped <= covered, f"options files without a case: {sorted(shipped - covered)}"
+
+
+@pytest.mark.parametrize("case", [_param(c) for c in CASES])
+def test_options_file_runs_to_the_end(tmp_path, case):
+    out = tmp_path / case.name
+    r = run_plexem([*case.args(), "-output_dir", str(out)], ranks=case.ranks, timeout=600)
+    assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+    assert "Traceback" not in r.stderr, r.stderr[-3000:]
+    s = summary(out)
+    assert s["experiment"] == _experiment(f"run/{case.files[0]}")
+    assert s["ranks"] == case.ranks
+    if s["experiment"] == "mms_ring":
+        assert s["complete"] is case.complete, s
+        assert len(s["h"]) >= (2 if case.complete else 1), s
+    for key in FIGURES[s["experiment"]]:  # the experiment's own figures are numbers
+        value = s
+        for part in key.split("."):
+            value = value[part]
+        value = np.asarray(value, dtype=float)
+        assert value.size > 0 and np.all(np.isfinite(value)), (key, value)
