@@ -11,28 +11,33 @@ L[v] = int P_exact : grad v of plexem.physics.mechanics_mms, whose boundary term
 traction on every face and, with v.n = 0 on the curved faces, only its tangential part there.
 These conditions alone leave the rigid translation along y free (an exact null space of the
 Jacobian) and the rotation about y determined only by the dead loads' moment (singular at
-rest): pinning one vertex was measured not to be enough (on 80, 640 and 4864 cells the
-discrete solution stayed a rotation of about 0.1 rad away, |u - u_h|_H1 = 0.10, 0.099,
-0.098, also when Newton starts from the interpolant, whose residual is 5e-4), so u = u_exact
-is prescribed on a key, the outer faces within 20 degrees of the +x axis (label ``key``;
-the same region on every level), and u.n = u_exact.n on the rest of the curved faces.
-The -mms_refinements levels halve -mesh_size (run/mms_ring.opts: independent unstructured
-meshes as in the paper, -mesh_ring_layout; plexem.mesh.ring); errors of Pi and p in L2 and
+rest), and pinning one vertex leaves the discrete solution a rotation away (a dead load's
+moment fixes the rotation only weakly), so u = u_exact is prescribed on a key, the outer
+faces within 20 degrees of the +x axis (label ``key``; about the same region on every
+level), and u.n = u_exact.n on the rest of the curved faces.
+The -mms_refinements levels halve -mesh_size (-mesh_ring_layout polar|perturbed,
+plexem.mesh.ring; run/mms_ring.opts uses the perturbed one, independent irregular meshes
+like the paper's unstructured ones); errors of Pi and p in L2 and
 of u in H1 (3^3 Gauss points), least-squares rates and the rates between successive
 levels, mean Newton iterations, the unstable directions of each discrete equilibrium
 (MechanicsSolver.unstable_directions: 0 for a local minimum of the energy), whether the
 exact state is strongly elliptic (``exact_ellipticity``: the smallest margin and the
-volume fraction where it is not), a PNG of error against dofs (the paper's Figure 2,
-right) and the finest fields in mms_ring.xdmf.
+volume fraction where it is not), the identity of each level's mesh (``meshes``, and
+``mesh`` for the finest converged one: plexem.mesh.identity), a PNG of error against dofs
+(the paper's Figure 2, right) and the finest fields in mms_ring.xdmf.
 
 -mms_amplitude s (default 1, the paper's) scales the manufactured displacement.  At s = 1 the
 radial stretch at the outer radius is 1.5 and, with the paper's Holzapfel-Ogden parameters,
-the exact stress grows from 2 kPa at r = 0.25 to 2e8 kPa at r = 0.5, by a factor e every
-0.004 cm there: meshes that resolve that (h << 0.004 cm) are far beyond these levels, so
-the errors are pre-asymptotic (tests/test_mechanics.py has the measured figures; at 80,
-640 and 4,864 cells they grow: Pi 7.9e4, 4.1e5, 7.3e5); worse, that exact state is not
-strongly elliptic on 8.7% of the ring (ellipticity_margins), so the continuous problem is
-ill-posed there.  Smaller amplitudes converge (docs/results/mms_ring).
+the exact stress grows exponentially towards the outer radius, far faster than these meshes
+resolve (tests/test_mechanics.py, test_holzapfel_ogden_exact_stress_is_unresolved); worse,
+that exact state is not strongly elliptic on part of the ring (ellipticity_margins), so the
+continuous problem is ill-posed there.  Smaller amplitudes, or neo-Hookean, converge
+(docs/results/mms_ring).
+
+-mms_stop_at_failure error|report: a level whose Newton fails (after its step cuts) ends
+the run with SolverDivergedError (``error``, the default), or with a message and a normal
+return (``report``, run/mms_ring_paper.opts); either way summary.json then holds the
+converged levels, ``complete: false``, ``failed_level`` and the ellipticity diagnosis.
 
 The load steps (-mech_load_steps) follow the amplitude: the step to factor lam solves the
 manufactured problem of amplitude lam s (solve_level).
@@ -47,6 +52,7 @@ from plexem.fem.codegen import specialise
 from plexem.io.summary import write_summary
 from plexem.mesh.build import face_centroids, label_points
 from plexem.mesh.core import stratum
+from plexem.mesh.identity import mesh_identity
 from plexem.mesh.options import mesh_from_options
 from plexem.physics import hyperelasticity as he
 from plexem.physics import mechanics_mms as mms
@@ -55,10 +61,12 @@ from plexem.solvers.nonlinear import SolverDivergedError
 
 ENTRIES = ["load_residual", "error_stress_cell", "error_stress_point", "error_pressure",
            "error_displacement_h1"]
+# -mms_stop_at_failure: what a level that does not converge does to the run.
+STOP_AT_FAILURE = ("error", "report")
 
 
-# The key: the outer faces whose centroid is within this angle of the +x axis (the faces
-# spanning -18..18 degrees on every level of the ring meshes, 20 cells around at the start).
+# The key: the outer faces whose centroid is within this angle of the +x axis (on the
+# ring's polar grid, 20 cells around at the start, the faces spanning -18..18 degrees).
 KEY_DEGREES = 20.0
 
 
@@ -144,10 +152,12 @@ BOUNDARY_CONDITIONS = ("u.n = u_exact.n on inner/outer (exact, nodal change of b
                        "about y)")
 
 
-def _summary(material, formulation, amplitude, comm, levels, failure, ellipticity=None):
+def _summary(material, formulation, amplitude, comm, levels, meshes, failure,
+             ellipticity=None):
     """summary.json of the converged ``levels`` (dicts of h, cells, dofs, errors, Newton),
-    with the rates once there are two; ``failure`` describes a level that did not
-    converge (None: every level did); ``ellipticity``: exact_ellipticity's summary."""
+    with the rates once there are two; ``meshes``: mesh_identity of each converged level
+    (``mesh``: the finest's); ``failure`` describes a level that did not converge (None:
+    every level did); ``ellipticity``: exact_ellipticity's summary."""
     col = {key: [lev[key] for lev in levels]
            for key in ("h", "cells", "dofs", "error_pi_l2", "error_p_l2", "error_u_h1",
                        "newton_its", "unstable_directions")}
@@ -155,7 +165,8 @@ def _summary(material, formulation, amplitude, comm, levels, failure, ellipticit
            "amplitude": amplitude, "ranks": comm.size, **col,
            "newton_its_mean": float(np.mean(col["newton_its"])) if levels else None,
            "complete": failure is None, "failed_level": failure,
-           "exact_ellipticity": ellipticity,
+           "exact_ellipticity": ellipticity, "meshes": list(meshes),
+           "mesh": meshes[-1] if meshes else None,
            "boundary_conditions": BOUNDARY_CONDITIONS}
     for key in ("pi_l2", "p_l2", "u_h1"):
         err = col[f"error_{key}"]
@@ -165,42 +176,83 @@ def _summary(material, formulation, amplitude, comm, levels, failure, ellipticit
     return out
 
 
+def _ellipticity(ms, amplitude, comm):
+    """exact_ellipticity of ``ms``'s law at ``amplitude``, computed on rank 0 (the law and
+    the exact state only: the same on every mesh) and broadcast; printed once."""
+    ellipticity = comm.bcast(exact_ellipticity(ms, amplitude) if comm.rank == 0 else None,
+                             root=0)
+    if comm.rank == 0:
+        print(f"[mms_ring] exact state: smallest ellipticity margin "
+              f"{ellipticity['min_margin']:.3g}, strong ellipticity lost on "
+              f"{100 * ellipticity['volume_fraction_lost']:.1f}% of the ring", flush=True)
+    return ellipticity
+
+
+def _failure_message(output_dir, level, cells, converged, err, material, amplitude,
+                     ellipticity):
+    """One paragraph: which level failed, what summary.json holds, and whether the
+    continuous problem is well posed at this amplitude (the ellipticity diagnosis)."""
+    lost = ellipticity["volume_fraction_lost"]
+    margin = ellipticity["min_margin"]
+    if lost > 0:
+        diagnosis = (f"the exact state of amplitude {amplitude:g} is not strongly elliptic "
+                     f"with {material} on {100 * lost:.1f}% of the ring (smallest margin "
+                     f"{margin:.3g}): the continuous problem is ill-posed there, so neither "
+                     "finer levels nor a convergence rate can be expected")
+    else:
+        diagnosis = (f"the exact state of amplitude {amplitude:g} is strongly elliptic with "
+                     f"{material} everywhere (smallest margin {margin:.3g}), so the failure "
+                     "is the discrete problem's or its load path's (see unstable_directions "
+                     "per level)")
+    return (f"mms_ring: level {level} ({cells} cells) did not converge; "
+            f"{output_dir}/summary.json holds the {converged} converged levels (complete: "
+            f"false, failed_level, exact_ellipticity). Diagnosis: {diagnosis}. Newton: {err}")
+
+
 def run(output_dir, comm):
     """All levels; summary.json is rewritten after each converged level, so a level that
-    fails (Newton, after its step cuts) leaves the converged ones, their rates and the
-    failure on disk before the error is raised."""
+    fails (Newton, after its step cuts) leaves the converged ones, their rates, the
+    failure and the ellipticity diagnosis on disk.  Then, with -mms_stop_at_failure error
+    (the default) the run raises SolverDivergedError; with ``report`` it prints the same
+    message and returns normally (``complete`` is false in summary.json)."""
     nref = options.get_int("mms_refinements", 4, minimum=2)
     amplitude = options.get_real("mms_amplitude", 1.0, positive=True)
     material = options.get_string("mech_material", "holzapfel_ogden")
+    stop = options.get_string("mms_stop_at_failure", "error", choices=STOP_AT_FAILURE)
     levels = []
+    meshes = []  # mesh_identity of each converged level
     formulation = None
     ellipticity = None
     last = None  # the solver of the finest converged level
     for k in range(nref):
         mesh = mesh_from_options(refinement=k)
+        identity = mesh_identity(mesh)
         try:
             ms, kernels, consts, n = solve_level(mesh, material, amplitude)
         except SolverDivergedError as err:
-            failure = {"level": k, "cells": mesh.num_global_cells, "error": str(err)}
-            summary = _summary(material, formulation, amplitude, comm, levels, failure,
-                               ellipticity)
+            if ellipticity is None:  # the first level failed: diagnose on a bare solver
+                frames = mms.ring_frame(mesh.coordinates[mesh.cell_vertices].mean(axis=1))
+                ellipticity = _ellipticity(MechanicsSolver(mesh, frames, [],
+                                                           material=material),
+                                           amplitude, comm)
+            failure = {"level": k, "cells": mesh.num_global_cells, "mesh": identity,
+                       "error": str(err)}
+            summary = _summary(material, formulation, amplitude, comm, levels, meshes,
+                               failure, ellipticity)
             write_summary(output_dir, summary, comm)
             _write_finest(output_dir, comm, summary, last)
-            raise SolverDivergedError(
-                f"mms_ring: level {k} ({mesh.num_global_cells} cells) did not converge; "
-                f"{output_dir}/summary.json holds the {len(levels)} converged levels: "
-                f"{err}") from None
+            message = _failure_message(output_dir, k, mesh.num_global_cells, len(levels),
+                                       err, material, amplitude, ellipticity)
+            if stop == "error":
+                raise SolverDivergedError(message) from None
+            if comm.rank == 0:
+                print(message, flush=True)
+            return summary
         formulation = ms.formulation
         if ellipticity is None:
             # Whether the continuous problem is well posed at this amplitude (the law and
-            # the exact state only, so once per run, on one rank).
-            ellipticity = comm.bcast(exact_ellipticity(ms, amplitude) if comm.rank == 0
-                                     else None, root=0)
-            if comm.rank == 0:
-                print(f"[mms_ring] exact state: smallest ellipticity margin "
-                      f"{ellipticity['min_margin']:.3g}, strong ellipticity lost on "
-                      f"{100 * ellipticity['volume_fraction_lost']:.1f}% of the ring",
-                      flush=True)
+            # the exact state only, so once per run).
+            ellipticity = _ellipticity(ms, amplitude, comm)
         e = errors(ms, kernels, consts)
         # Whether the discrete equilibrium is a local minimum of the energy (0) or a saddle
         # (its unstable directions): a continuation may leave an unstable branch.
@@ -210,6 +262,7 @@ def run(output_dir, comm):
                        "error_u_h1": e[2],
                        "newton_its": n / max(1, len(ms.newton_iterations)),
                        "unstable_directions": unstable})
+        meshes.append(identity)
         last = ms
         if comm.rank == 0:
             lev = levels[-1]
@@ -217,7 +270,8 @@ def run(output_dir, comm):
                   f"{lev['dofs']}, Newton {n}, |Pi| {e[0]:.3e}, |p| {e[1]:.3e}, "
                   f"|u|_H1 {e[2]:.3e}, unstable directions {unstable}", flush=True)
         # After every level: nothing computed is lost if a finer one fails.
-        summary = _summary(material, formulation, amplitude, comm, levels, None, ellipticity)
+        summary = _summary(material, formulation, amplitude, comm, levels, meshes, None,
+                           ellipticity)
         write_summary(output_dir, summary, comm)
     _write_finest(output_dir, comm, summary, last)
     if comm.rank == 0:
