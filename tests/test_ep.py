@@ -1,9 +1,11 @@
-"""The thermo-electric monodomain solver (issue 3): exact I-Jacobian, conservation,
-temporal order of the ARKIMEX schemes, conduction velocity, rank independence, bad input."""
+"""The thermo-electric monodomain solver: exact I-Jacobian, the fast diffusion path against
+the generic form, conservation, temporal order of the ARKIMEX schemes, conduction velocity,
+rank independence, bad input."""
 
 import numpy as np
 import pytest
 from helpers import petsc_options, run_plexem, summary
+from mpi4py import MPI
 
 from plexem.fem.taylor import taylor_test
 from plexem.mesh.build import create_box
@@ -13,6 +15,7 @@ from plexem.solvers.stimulus import Pulse
 
 TIGHT = {"ep_ksp_rtol": "1e-13", "ep_ksp_atol": "1e-30", "ep_snes_linf_atol": "1e-14",
          "ep_snes_max_it": "30"}
+NONLINEAR = {"d0": 1.5, "d1": 0.4, "d2": 0.3}
 
 
 def _slab(n=(6, 4, 3), upper=(0.6, 0.4, 0.3)):
@@ -64,22 +67,52 @@ def test_ijacobian_taylor(mass):
     assert np.all(np.abs(slopes - 2.0) < 0.1), (slopes, err)
 
 
+def _fibres(mesh, nodal):
+    """Unit fibres per cell, or per vertex (not unit at the Gauss points once interpolated)."""
+    if not nodal:
+        return np.tile([0.6, 0.8, 0.0], (mesh.num_cells, 1))
+    x = mesh.coordinates
+    f = np.stack([1.0 + x[:, 1], 0.5 + x[:, 0], 0.3 * np.ones(len(x))], axis=1)
+    return f / np.linalg.norm(f, axis=1)[:, None]
+
+
+CASES = [(True, False, 0.0), (False, False, 0.0), (True, True, 0.0), (True, False, 1.0),
+         (False, True, 1.0)]
+
+
+def _case_solver(mesh, per_point, nodal, normalised, **kw):
+    F = _deformation(mesh)
+    if not per_point:
+        F = np.ascontiguousarray(F[:, 0])
+    diffusion = DIFFUSION.values(dict(NONLINEAR, normalised=normalised))
+    ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), diffusion=diffusion,
+                  fibres=_fibres(mesh, nodal), deformation=F, **kw)
+    return ep, F
+
+
+def _other_deformation(F):
+    """Another non-identity F of the same shape (the Gauss points' F reversed, transposed)."""
+    if F.ndim == 3:
+        return np.ascontiguousarray(F[:, ::-1].reshape(F.shape[0], -1, 3, 3)
+                                    .transpose(0, 1, 3, 2).reshape(F.shape))
+    return np.ascontiguousarray(F.reshape(-1, 3, 3).transpose(0, 2, 1).reshape(F.shape))
+
+
 @pytest.mark.parallel
-@pytest.mark.parametrize("per_point", [True, False])
-def test_fast_diffusion_residual_equals_the_generic_form(per_point):
+@pytest.mark.parametrize("per_point,nodal,normalised", CASES)
+@pytest.mark.parametrize("replaced", [False, True])
+def test_fast_diffusion_residual_equals_the_generic_form(per_point, nodal, normalised,
+                                                         replaced):
     """K0 v + the compiled v-dependent part equals the generic assembly of the monodomain
-    residual kernel (same Gauss points) to round-off."""
+    residual kernel (same Gauss points) to round-off: F per cell or per Gauss point, fibres
+    per cell or per vertex, f = F f0 or normalised; also after set_deformation."""
     from plexem.fem.assembly import Form
     from plexem.physics import monodomain
 
     mesh = _slab()
-    F = _deformation(mesh)
-    if not per_point:
-        F = np.ascontiguousarray(F[:, 0])
-    diffusion = DIFFUSION.values({"d0": 1.5, "d1": 0.4, "d2": 0.3})
-    fibres = np.tile([0.6, 0.8, 0.0], (mesh.num_cells, 1))
-    ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), diffusion=diffusion,
-                  fibres=fibres, deformation=F)
+    ep, F = _case_solver(mesh, per_point, nodal, normalised)
+    if replaced:
+        ep.set_deformation(_other_deformation(F))
     ep.set_state(*_smooth_state(mesh))
     v = ep.mass.createVecRight()
     v.getArray()[:] = ep.owned_state()[:, 0]
@@ -93,18 +126,20 @@ def test_fast_diffusion_residual_equals_the_generic_form(per_point):
 
 
 @pytest.mark.parallel
-def test_compiled_jacobian_equals_the_generic_assembly():
+@pytest.mark.parametrize("per_point,nodal,normalised", CASES)
+@pytest.mark.parametrize("replaced", [False, True])
+def test_compiled_jacobian_equals_the_generic_assembly(per_point, nodal, normalised, replaced):
     """shift M + K0 + the compiled v-dependent part, written straight into the CSR values
     (ghost rows through MatSetValuesLocal), equals the generic assembly of the monodomain
-    Jacobian kernel; so does the (v, n, xi) matrix built from it."""
+    Jacobian kernel; so does the (v, n, xi) matrix built from it; also after
+    set_deformation."""
     mesh = _slab()
-    diffusion = DIFFUSION.values({"d0": 1.5, "d1": 0.4, "d2": 0.3})
-    fibres = np.tile([0.6, 0.8, 0.0], (mesh.num_cells, 1))
     mats = {}
     for kind in ("compiled", "generic"):
         with petsc_options(ep_jacobian_assembly=kind):
-            ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), diffusion=diffusion,
-                          fibres=fibres, deformation=_deformation(mesh))
+            ep, F = _case_solver(mesh, per_point, nodal, normalised)
+        if replaced:
+            ep.set_deformation(_other_deformation(F))
         ep.set_state(*_smooth_state(mesh))
         for _ in range(2):  # the second assembly reuses the pattern and positions
             ep._ijacobian(ep.ts, 0.0, ep.state, None, 33.0, ep.jacobian, ep.jacobian)
@@ -117,6 +152,13 @@ def test_compiled_jacobian_equals_the_generic_assembly():
     scale = yg.norm(3)
     yg.axpy(-1.0, yc)
     assert scale > 0 and yg.norm(3) < 1e-12 * scale
+
+
+def test_set_deformation_keeps_the_shape():
+    mesh = _slab((2, 2, 2))
+    ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), deformation=_deformation(mesh))
+    with pytest.raises(ValueError, match="as at construction"):
+        ep.set_deformation(np.tile(np.eye(3).ravel(), (mesh.num_cells, 1)))
 
 
 @pytest.mark.parallel
@@ -143,8 +185,6 @@ def test_zero_flux_diffusion_conserves_the_integral_of_v():
 
 
 def _max():
-    from mpi4py import MPI
-
     return MPI.MAX
 
 
@@ -192,7 +232,6 @@ def test_zero_weight_calls_skipped_leave_the_steps_bitwise_unchanged():
         states.append(ep.owned_state().copy())
     # The state is non-trivial (on some rank: a rank's part may lie outside the wave) and
     # bitwise the same on every rank.
-    from mpi4py import MPI
     comm = mesh.comm
     assert comm.allreduce(float(np.abs(states[0]).max(initial=0.0)), op=MPI.MAX) > 0.1
     assert comm.allreduce(bool(np.array_equal(states[0], states[1])), op=MPI.LAND)

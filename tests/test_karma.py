@@ -1,5 +1,5 @@
 """The thermo-electric Karma model, the activation law and the temperature fields against
-the formulas of MODEL.md ("Electrophysiology", "Active strain", "Temperature fields"),
+the formulas of docs/model.md ("Electrophysiology", "Active strain", "Temperature fields"),
 written out again here with the math module and the paper's constants as literals."""
 
 import math
@@ -11,7 +11,7 @@ from plexem.physics import activation, cell_model, karma, temperature
 from plexem.physics.activation import ACTIVATION
 from plexem.physics.karma import KARMA
 
-# The paper's table (MODEL.md), independent of the ParameterSet defaults.
+# The paper's table (docs/model.md), independent of the ParameterSet defaults.
 VSTAR, VN, VS, MU, TAU_V0, BETA, TAU_N0, L, M, T0 = 3.0, 1.0, 1.5415, 1.5, 2.5, 0.008, \
     250.0, 0.9, 9.0, 37.0
 MUT, K0, K1, K2, TAU_XI0, G0 = 3.9, 5.0, 3.5, 0.035, 0.5, 0.9
@@ -136,25 +136,52 @@ def test_thermal_factors_ten_degrees():
 @pytest.mark.parametrize("v,n,xi,t", [(0.0, 0.0, 0.0, 37.0), (2.0, 0.5, -0.1, 33.0),
                                       (0.8, 1.0, -0.14, 41.0), (4.0, 0.3, -0.02, 39.5)])
 def test_cell_rhs(v, n, xi, t):
-    out = np.empty(3)
-    cell_model.cell_rhs(v, n, xi, t, KK, KA, out)
+    model = cell_model.KARMA_ACTIVATION
+    consts = model.constants()
+    out = model.rhs(np.array([[v, n, xi]]), model.rates([t], consts), consts, np.empty((1, 3)))
     tv = TAU_V0 / (1 + BETA * (t - T0))
     tn = TAU_N0 * MU ** (-(t - T0) / 10)
     tx = TAU_XI0 * MUT ** (-(t - T0) / 10)
-    assert out[0] == pytest.approx(f_hand(v, n) / tv, rel=1e-13, abs=1e-15)
-    assert out[1] == pytest.approx(g_hand(v, n) / tn, rel=1e-13, abs=1e-15)
-    assert out[2] == pytest.approx(l_hand(xi, n) / tx, rel=1e-13, abs=1e-15)
+    assert out[0, 0] == pytest.approx(f_hand(v, n) / tv, rel=1e-13, abs=1e-15)
+    assert out[0, 1] == pytest.approx(g_hand(v, n) / tn, rel=1e-13, abs=1e-15)
+    assert out[0, 2] == pytest.approx(l_hand(xi, n) / tx, rel=1e-13, abs=1e-15)
 
 
-def test_cell_rhs_nodes_matches_pointwise():
-    state = np.array([[0.0, 0.0, 0.0], [2.0, 0.5, -0.1], [0.8, 1.0, -0.14]])
-    temps = np.array([37.0, 33.0, 41.0])
-    out = np.empty_like(state)
-    cell_model.cell_rhs_nodes(state, temps, KK, KA, out)
+def test_the_karma_model_interface():
+    model = cell_model.KARMA_ACTIVATION
+    assert model.states == ("v", "n", "xi") and model.active_strain_state == "xi"
+    assert model.index("xi") == 2
+    assert model.parameter_sets == (KARMA, ACTIVATION)
+    kk, ka = model.constants([{"tau_n0": 300.0}, None])
+    assert kk[karma.I_TAU_N0] == 300.0 and np.array_equal(ka, KA)
+    with pytest.raises(KeyError, match="tau_x"):
+        model.constants([{"tau_x": 1.0}, None])
+    rates = model.rates([T0, T0 + 10.0], model.constants())
+    assert np.allclose(rates[0], [1 / TAU_V0, 1 / TAU_N0, 1 / TAU_XI0], rtol=1e-15)
+    assert np.allclose(rates[1], [(1 + 10 * BETA) / TAU_V0, MU / TAU_N0, MUT / TAU_XI0],
+                       rtol=1e-14)
+
+
+@pytest.mark.parametrize("name", sorted(cell_model.MODELS))
+def test_every_model_rests_and_evaluates_per_node(name):
+    """Every ionic model: v first, its resting state a fixed point at any temperature,
+    positive thermal factors, and the nodal right-hand side the same as node by node."""
+    model = cell_model.MODELS[name]
+    ns = model.nstates
+    assert model.states[0] == "v" and len(set(model.states)) == ns
+    assert model.active_strain_state is None or model.active_strain_state in model.states
+    consts = model.constants()
+    temps = np.array([33.0, 37.0, 41.0])
+    rates = model.rates(temps, consts)
+    assert rates.shape == (3, ns) and np.all(rates > 0)
+    rest = np.tile(model.initial_state(), (3, 1))
+    assert np.array_equal(model.rhs(rest, rates, consts, np.empty((3, ns))), np.zeros((3, ns)))
+    rng = np.random.default_rng(2)
+    state = rest + rng.uniform(-0.2, 1.5, size=(3, ns))
+    out = model.rhs(state, rates, consts, np.empty((3, ns)))
     for i in range(3):
-        one = np.empty(3)
-        cell_model.cell_rhs(*state[i], temps[i], KK, KA, one)
-        assert np.array_equal(out[i], one)
+        one = model.rhs(state[i:i + 1], rates[i:i + 1], consts, np.empty((1, ns)))
+        assert np.array_equal(out[i], one[0])
 
 
 @pytest.mark.parametrize("xi", [0.0, -0.02, -0.1, -0.1437, 0.03])

@@ -1,7 +1,7 @@
 """Single-cell (0D) mode (plexem.experiments.single_cell, run/single_cell.opts): two paced
 beats, restitution, contraction, the temperature trend, and bad input.
 
-Closed forms used below (MODEL.md "Electrophysiology"): while v > v_n = 1 the recovery
+Closed forms used below (docs/model.md "Electrophysiology"): while v > v_n = 1 the recovery
 variable obeys dn/dt = R(n)/tau_n = (1/E - n)/tau_n with E = 1 - e^-L, and while v <= 1
 dn/dt = -n/tau_n; both are linear, so the n at the end of each phase follows from the
 crossing times alone.  xi relaxes within tau_xi (< 1 ms) to K1 xi^2 = K2 n (1 + n).
@@ -22,10 +22,61 @@ from plexem.physics.karma import KARMA
 OPTS = "run/single_cell.opts"
 E = 1.0 - math.exp(-0.9)  # 1 - e^-L
 K1, K2, G0 = 3.5, 0.035, 0.9
+DT = 0.01  # run/single_cell.opts: RK4 at a fixed step of 0.01 ms
+S1_S2 = ((1.0, 3.0, 2.0), (330.0, 332.0, 2.0))  # (start, end, amplitude), run/single_cell.opts
 
 
 def tau_n(t):
     return 250.0 * 1.5 ** (-(t - 37.0) / 10.0)
+
+
+def reference_cell(temperature, h, t_end, pulses=S1_S2):
+    """The cell integrated here, independently of plexem: classical RK4 at the fixed step h
+    on the formulas of docs/model.md with the paper's constants as literals.  Returns the
+    upward and downward crossing times of v = 1 (linearly interpolated), max v, max n."""
+    tv = 2.5 / (1.0 + 0.008 * (temperature - 37.0))
+    tn = tau_n(temperature)
+    tx = 0.5 * 3.9 ** (-(temperature - 37.0) / 10.0)
+
+    def rates(t, v, n, xi):
+        stim = sum(a for t0, t1, a in pulses if t0 <= t < t1)
+        dv = (-v + (1.5415 - n ** 9) * (1.0 - math.tanh(v - 3.0)) * v * v / 2.0) / tv + stim
+        dn = ((1.0 - E * n) / E if v > 1.0 else -n) / tn
+        return dv, dn, (K1 * xi * xi / (1.0 + n) - K2 * n) / tx
+
+    v = n = xi = 0.0
+    vmax = nmax = 0.0
+    ups, downs = [], []
+    for i in range(int(round(t_end / h))):
+        t = i * h
+        a = rates(t, v, n, xi)
+        b = rates(t + h / 2, v + h / 2 * a[0], n + h / 2 * a[1], xi + h / 2 * a[2])
+        c = rates(t + h / 2, v + h / 2 * b[0], n + h / 2 * b[1], xi + h / 2 * b[2])
+        d = rates(t + h, v + h * c[0], n + h * c[1], xi + h * c[2])
+        new = v + h / 6 * (a[0] + 2 * b[0] + 2 * c[0] + d[0])
+        n += h / 6 * (a[1] + 2 * b[1] + 2 * c[1] + d[1])
+        xi += h / 6 * (a[2] + 2 * b[2] + 2 * c[2] + d[2])
+        if (v <= 1.0 < new) or (v > 1.0 >= new):
+            (ups if new > v else downs).append(t + (1.0 - v) / (new - v) * h)
+        v = new
+        vmax, nmax = max(vmax, v), max(nmax, n)
+    return ups, downs, vmax, nmax
+
+
+def assert_matches_reference(res, temperature, dt, h, ups, downs, vmax, nmax):
+    """Both integrators resolve the discontinuities (the pulse edges, the switch of g at
+    v = v_n = 1) to within one of their steps: a crossing time is off by at most dt + h;
+    one step more or less of stimulus moves v by at most amplitude (dt + h) and n by
+    (dt + h) times the jump of dn/dt at v = 1, R(n)/tau_n + n/tau_n = 1/(E tau_n).  That
+    error in n moves the end of the action potential, where n grows at
+    (1/E - n_max)/tau_n, by (dt + h) / (1 - E n_max): the APDs' tolerance."""
+    step = dt + h
+    assert res["upstroke_times_ms"] == pytest.approx(ups, abs=step)
+    assert res["repolarisation_times_ms"] == pytest.approx(downs, abs=step)
+    apd_tol = step / (1.0 - E * nmax) + step
+    assert res["apd_ms"] == pytest.approx(np.subtract(downs, ups), abs=apd_tol)
+    assert res["v_max"] == pytest.approx(vmax, abs=2.0 * step)
+    assert res["n_max"] == pytest.approx(nmax, abs=step / (E * tau_n(temperature)))
 
 
 @pytest.fixture(scope="module")
@@ -51,16 +102,20 @@ def test_two_beats_two_apds(sweep):
     _, s = sweep
     assert s["temperature"] == 37.0
     assert s["beats"] == 2 and s["incomplete_beats"] == 0
-    apd1, apd2 = s["apd_ms"]
-    # upstrokes right after the S1 (t = 1) and S2 (t = 330) onsets
-    assert 1.0 < s["upstroke_times_ms"][0] < 3.0
-    assert 330.0 < s["upstroke_times_ms"][1] < 332.0
-    # physically plausible: a ventricular AP of a few hundred ms, the premature one shorter
-    assert 150.0 < apd1 < 350.0
-    assert 50.0 < apd2 < 250.0
-    # the potential stays in the model's range [-1, 5]; the plateau sits near v = 3.8
-    assert 3.5 < s["v_max"] < 5.0 and s["v_min"] > -1.0
-    assert 0.9 < s["n_max"] < 1.0 / E
+    assert len(s["apd_ms"]) == 2 and s["v_min"] > -1.0
+    assert s["v_max_per_beat"][0] == s["v_max"]  # the first beat's overshoot is the highest
+    assert max(s["n_max_per_beat"]) == s["n_max"]
+
+
+@pytest.mark.parametrize("temperature", ["33", "37", "41"])
+def test_beats_match_an_independent_integration(sweep, temperature):
+    """Upstroke and repolarisation times, APDs and peaks of both beats against RK4 written
+    in the test at half plexem's step (tolerances: assert_matches_reference)."""
+    _, s = sweep
+    res = s["by_temperature"][temperature]
+    assert len(res["apd_ms"]) == 2
+    assert_matches_reference(res, float(temperature), DT, DT / 2,
+                             *reference_cell(float(temperature), DT / 2, 660.0))
 
 
 def test_second_beat_is_shortened_by_restitution(sweep):
@@ -88,14 +143,19 @@ def test_second_beat_is_shortened_by_restitution(sweep):
 
 
 def test_recovered_cell_repeats_its_action_potential(tmp_path):
-    """With S2 after a long recovery (1500 ms, n back to ~0.01) the second APD matches the
-    first within a few percent (dt 0.05 ms to keep it fast: the APDs move by < 0.01 ms)."""
+    """With S2 after a long recovery (1500 ms, n back to ~0.01) the second APD is close to
+    the first, and shorter (n has not quite returned to 0); both as the independent RK4
+    says (dt 0.05 ms to keep it fast)."""
+    dt = 0.05
     r = run_plexem(["-options_file", OPTS, "-output_dir", str(tmp_path), "-s2_start", "1500",
-                    "-cell_ts_max_time", "1800", "-cell_ts_dt", "0.05"])
+                    "-cell_ts_max_time", "1800", "-cell_ts_dt", str(dt)])
     assert r.returncode == 0, r.stderr
-    apd1, apd2 = summary(tmp_path)["apd_ms"]
-    assert abs(apd2 - apd1) / apd1 < 0.02, (apd1, apd2)
-    assert apd2 < apd1  # n has not quite returned to 0
+    s = summary(tmp_path)
+    pulses = (S1_S2[0], (1500.0, 1502.0, 2.0))
+    ups, downs, vmax, nmax = reference_cell(37.0, dt / 2, 1800.0, pulses)
+    assert_matches_reference(s, 37.0, dt, dt / 2, ups, downs, vmax, nmax)
+    apd1, apd2 = s["apd_ms"]
+    assert 0.0 < apd1 - apd2 < 0.02 * apd1, (apd1, apd2)
 
 
 def test_returns_to_rest(sweep):
@@ -134,7 +194,7 @@ def test_contraction(sweep):
         assert s["time_of_xi_min_per_beat_ms"][k] == pytest.approx(
             s["repolarisation_times_ms"][k], abs=2.0)
     assert s["gamma_n_min"] == pytest.approx(5 * G0 * s["xi_min"], rel=1e-12)
-    assert s["gamma_s_max"] > 1.0  # over 100% sheet stretch at peak (MODEL.md)
+    assert s["gamma_s_max"] > 1.0  # over 100% sheet stretch at peak (docs/model.md)
 
 
 def test_temperature_trend(sweep):
@@ -150,7 +210,10 @@ def test_temperature_trend(sweep):
     first = [by_t[k]["apd_ms"][0] for k in ("33", "37", "41")]
     second = [by_t[k]["apd_ms"][1] for k in ("33", "37", "41")]
     assert first[0] > first[1] > first[2], first
-    assert first[0] / first[2] == pytest.approx(tau_n(33.0) / tau_n(41.0), rel=0.02)
+    # beat 1 starts from n = 0 and ends at n_max: APD1 = tau_n ln(1 / (1 - E n_max))
+    for key, apd in zip(("33", "37", "41"), first):
+        expect = tau_n(float(key)) * math.log(1.0 / (1.0 - E * by_t[key]["n_max_per_beat"][0]))
+        assert apd == pytest.approx(expect, abs=0.05), key
     assert second[0] < second[1] < second[2], second
     for key in ("33", "41"):
         assert len(by_t[key]["apd_ms"]) == 2 and by_t[key]["xi_min"] < 0

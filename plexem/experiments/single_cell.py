@@ -1,13 +1,13 @@
 """Single-cell (0D) thermo-electric Karma model with cell shortening (paper Figure 1).
 
-The reaction laws of the tissue model (plexem.physics.cell_model.cell_rhs) at one point:
+The reaction laws of the tissue model (plexem.physics.cell_model.KARMA_ACTIVATION) at one
+point, integrated by plexem.solvers.single_cell (a PETSc TS of prefix -cell_):
 
     dv/dt  = f(v, n) / tau_v(T) + I_ext(t)
     dn/dt  = g(v, n) / tau_n(T)
     dxi/dt = l(xi, n) / tau_xi(T),      v = n = xi = 0 at t = 0 (the resting state)
 with I_ext the sum of the pulses of -stimuli (plexem.solvers.stimulus; a pulse's region is
-meaningless in 0D and ignored: every pulse acts on the cell).  Integrated by a PETSc TS of
-prefix -cell_ on a 3-dof sequential Vec with an explicit RHS function.
+meaningless in 0D and ignored: every pulse acts on the cell).
 
 Options (besides the stimuli and the -cell_ts_* options of the TS):
   -temperature T                 degC, default 37 (= T0: all thermal factors 1)
@@ -18,19 +18,10 @@ Options (besides the stimuli and the -cell_ts_* options of the TS):
   -karma_<name>, -activation_<name>   the model constants (plexem.physics.karma.KARMA,
                                  plexem.physics.activation.ACTIVATION; paper defaults)
 
-Time integrator defaults (the options file or command line override them):
-  -cell_ts_type rk -cell_ts_rk_type 4 -cell_ts_dt 0.01 -cell_ts_adapt_type none
-  -cell_ts_max_time 660 -cell_ts_exact_final_time matchstep
-Classical RK4 with a fixed step: the cell system is not stiff at this step (its fastest
-rate is |d(dxi/dt)/dxi| = 2 K1 |xi| / ((1 + n) tau_xi) < 5 /ms at 41 degC and |df/dv| /
-tau_v < 2 /ms, far inside RK4's stability interval |lambda dt| < 2.78), so an explicit
-method is right.  The Heaviside in g(v, n) makes the RHS discontinuous at v = v_n: a step
-that straddles the crossing loses RK4's order there (its error is O(dt) per crossing, like
-forward Euler's), but between crossings the solution is smooth and RK4 is accurate, so at
-dt = 0.01 ms the APDs agree with a ten times smaller step to about 1e-3 ms (forward Euler
-at dt = 0.01 ms is off by about 1e-2 ms).  v_max, a brief spike sampled at the steps,
-moves by about 1e-3 with dt.  An adaptive step is pointless across the jump: keep the
-step fixed and small.
+The time integrator's defaults and why (classical RK4, fixed step 0.01 ms) are in
+plexem.solvers.single_cell; the options file or command line override them.  At
+dt = 0.01 ms the APDs agree with a ten times smaller step to about 1e-3 ms; v_max, a brief
+spike sampled at the steps, moves by about 1e-3 with dt.
 
 Observables per run: APD per beat at v = threshold (time from an upward crossing to the
 next downward one, each crossing time linearly interpolated within its step), the peaks
@@ -46,29 +37,18 @@ ranks wait for its summary (every rank reads and checks the same options, so inp
 are reported collectively).
 """
 
-import math
 import pathlib
 
-import numba
 import numpy as np
 
 from plexem import options
 from plexem.io.summary import write_summary, write_text_atomic
 from plexem.physics import activation, karma
-from plexem.physics.cell_model import cell_rhs
-from plexem.solvers.nonlinear import SolverDivergedError
+from plexem.physics.cell_model import KARMA_ACTIVATION
+from plexem.solvers import single_cell as cell_solver
 from plexem.solvers.stimulus import pulses_from_options
 
-PREFIX = "cell_"
-TS_DEFAULTS = {
-    "ts_type": "rk",
-    "ts_rk_type": "4",
-    "ts_dt": "0.01",
-    "ts_adapt_type": "none",
-    "ts_max_time": "660",
-    "ts_exact_final_time": "matchstep",
-    "ts_max_steps": "100000000",
-}
+MODEL = KARMA_ACTIVATION
 # Parameters that must be positive for the model to make sense (time scales, Q10 bases).
 POSITIVE = {"tau_v0", "tau_n0", "mu", "tau_xi0", "mut"}
 
@@ -120,107 +100,9 @@ def _check_temperature(t, kk, ka):
                   f"-{name}_T0 = {t0:g}, outside the range of the Q10 laws", flush=True)
 
 
-def make_ts():
-    """The TS of prefix -cell_ on COMM_SELF, configured from the options database."""
-    from petsc4py import PETSc
-
-    options.register_prefix(PREFIX)
-    for k, v in TS_DEFAULTS.items():
-        options.set_default(PREFIX + k, v)
-    ts = PETSc.TS().create(comm=PETSc.COMM_SELF)
-    ts.setOptionsPrefix(PREFIX)
-    ts.setProblemType(PETSc.TS.ProblemType.NONLINEAR)
-    ts.setFromOptions()
-    if ts.getTimeStep() <= 0:
-        raise options.OptionError(f"-{PREFIX}ts_dt must be positive, got {ts.getTimeStep()}")
-    if ts.getMaxTime() <= 0:
-        raise options.OptionError(f"-{PREFIX}ts_max_time must be positive, got "
-                                  f"{ts.getMaxTime()}")
-    return ts
-
-
-# ----------------------------------------------------------------------------- solve
-
-
-@numba.njit(cache=True)
-def _rhs(x, t, temperature, kk, ka, stim, out):
-    """out = d(v, n, xi)/dt at time t: cell_rhs plus the pulses (start, end, amplitude)
-    of ``stim`` that are on at t (start <= t < end)."""
-    cell_rhs(x[0], x[1], x[2], temperature, kk, ka, out)
-    for i in range(stim.shape[0]):
-        if stim[i, 0] <= t < stim[i, 1]:
-            out[0] += stim[i, 2]
-
-
-class _Recorder:
-    """TS monitor: (t, v, n, xi) after every step, in growing arrays."""
-
-    def __init__(self, size):
-        self.t = np.empty(size)
-        self.u = np.empty((size, 3))
-        self.count = 0
-
-    def __call__(self, ts, step, time, u):
-        if self.count == len(self.t):
-            self.t = np.concatenate([self.t, np.empty(len(self.t))])
-            self.u = np.concatenate([self.u, np.empty_like(self.u)])
-        self.t[self.count] = time
-        self.u[self.count] = u.getArray(readonly=True)
-        self.count += 1
-
-    def arrays(self):
-        return self.t[:self.count].copy(), self.u[:self.count].copy()
-
-
 def integrate(temperature, kk, ka, pulses):
     """Integrate the cell from rest at ``temperature``; returns (t, state (n x 3), info)."""
-    from petsc4py import PETSc
-
-    ts = make_ts()
-    dt, tmax = ts.getTimeStep(), ts.getMaxTime()
-    rhs = np.empty(3)
-    stim = np.array([(p.start, p.start + p.duration, p.amplitude) for p in pulses],
-                     dtype=np.float64).reshape(-1, 3)
-
-    def rhs_function(ts, t, u, f):
-        _rhs(u.getArray(readonly=True), t, temperature, kk, ka, stim, rhs)
-        f.setArray(rhs)
-
-    u = PETSc.Vec().createSeq(3, comm=PETSc.COMM_SELF)
-    u.set(0.0)
-    ts.setRHSFunction(rhs_function, u.duplicate())
-    rec = _Recorder(int(math.ceil(tmax / dt)) + 2)
-    ts.setMonitor(rec)
-
-    def after_step(ts):
-        # PETSc has read the TS's options after one step, but for -ts_view*, read at the end.
-        options.check_after_solve(PREFIX, read_at_end=("ts_view", "ts_view_solution"))
-
-    ts.setPostStep(after_step)
-    ts.setTime(0.0)
-    ts.setSolution(u)
-    ts.solve(u)
-    reason = ts.getConvergedReason()
-    t, state = rec.arrays()
-    info = {"ts_type": ts.getType(), "dt": dt, "max_time": tmax, "steps": ts.getStepNumber(),
-            "final_time": ts.getTime(), "converged_reason": int(reason)}
-    if ts.getType() == "rk":
-        info["ts_rk_type"] = ts.getRKType()
-    ts.destroy()
-    u.destroy()
-    bad = ~np.all(np.isfinite(state), axis=1)
-    if bad.any():
-        raise SolverDivergedError(f"single cell at T = {temperature:g} degC: the state is not "
-                                  f"finite from t = {t[np.argmax(bad)]:g} ms on (-{PREFIX}"
-                                  f"ts_type {info['ts_type']}, -{PREFIX}ts_dt {dt:g}: try a "
-                                  f"smaller step)")
-    if reason < 0:
-        raise SolverDivergedError(f"single cell at T = {temperature:g} degC: TS diverged "
-                                  f"(reason {reason}) at t = {info['final_time']:g} ms")
-    if info["final_time"] < tmax * (1 - 1e-12):
-        print(f"[single_cell] warning: stopped at t = {info['final_time']:g} ms before "
-              f"-{PREFIX}ts_max_time {tmax:g} (-{PREFIX}ts_max_steps?)", flush=True)
-    return t, state, info
+    return cell_solver.integrate(MODEL, temperature, (kk, ka), pulses)
 
 
 # ----------------------------------------------------------------------------- observables
@@ -372,7 +254,7 @@ def run(output_dir, comm):
     pulses = pulses_from_options()
     for t in [temperature, *temperatures]:
         _check_temperature(t, kk, ka)
-    ts = make_ts()  # every rank reads (and checks) the TS options
+    ts = cell_solver.make_ts()  # every rank reads (and checks) the TS options
     ts.destroy()
     for p in pulses:
         if p.region != "all":

@@ -1,10 +1,12 @@
-"""Cell shortening and orthotropic active strain (paper eqs. (2.7)-(2.9); MODEL.md,
+"""Cell shortening and orthotropic active strain (paper eqs. (2.7)-(2.9); docs/model.md,
 "Active strain").
 
     dxi/dt = l(xi, n) / tau_xi(T),   l(xi, n) = K1 xi^2 / (1 + n) - K2 n
     tau_xi(T) = tau_xi0 mut^(-(T - T0)/10)
     gamma_f = g0 xi,  gamma_n = K0 g0 xi,  gamma_s = 1/((1 + g0 xi)(1 + K0 g0 xi)) - 1
 so det F_A = (1 + gf)(1 + gs)(1 + gn) = 1.  xi < 0 during contraction (driven by -K2 n).
+l and tau_xi are the xi part of the ionic model plexem.physics.cell_model.KARMA_ACTIVATION,
+whose active_strain_state names xi as the state the mechanics' active strain comes from.
 """
 
 import numba

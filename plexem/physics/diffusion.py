@@ -1,10 +1,26 @@
-"""Nonlinear, anisotropic, strain-dependent diffusion (paper eq. (2.6); MODEL.md).
+"""Nonlinear, anisotropic, strain-dependent diffusion (paper eq. (2.6); docs/model.md).
 
     D(v, F) = [D0/2 + D1 v + D2 v^2] J C^-1 + D0/2 J F^-1 (f (x) f) F^-T,   f = F f0
 (pulled back to the reference configuration; C = F^T F, J = det F).  With f = F f0 the
 second term equals D0/2 J f0 (x) f0; the normalised variant f = F f0 / |F f0| is
-selectable.  dD/dv = (D1 + 2 D2 v) J C^-1 (the fibre term does not depend on v).
-Diffusivities here are in cm^2/ms (the paper's table is in cm^2/s: multiply by 1e-3).
+selectable.  Diffusivities here are in cm^2/ms (the paper's table is in cm^2/s: multiply by
+1e-3).
+
+The law is written once, in pieces, for every solver that integrates it:
+
+    D(v, F) = D(0, F) + s(v) N(F),     dD/dv = s'(v) N(F),
+    D(0, F) = D0/2 N(F) + D0/2 J F^-1 (f (x) f) F^-T       (rest_tensor)
+    N(F)    = J C^-1 = J F^-1 F^-T                          (pulled_back_identity)
+    s(v)    = D1 v + D2 v^2,   s'(v) = D1 + 2 D2 v          (self_diffusion, ..._slope)
+
+``diffusion_tensor`` (the generic pointwise kernels of plexem.physics.monodomain) composes
+them.  The EP solver's fast path (plexem.solvers.ep) relies on this split: it assembles
+K0 = K(D(0, F)) as a matrix from ``rest_tensor``, precomputes ``pulled_back_identity`` at
+every Gauss point (for any F, per cell or per point), and evaluates only the scalar s(v)
+and s'(v) in its residual and Jacobian loops.  Whoever changes the law must keep it of
+this form: the v-dependence a scalar function s(v) with s(0) = 0 times a tensor N(F) that
+does not depend on v, and D(0, F) free of v.  Changing s, N or D(0, F) here changes both
+paths; a law not of this form needs a new fast path (tests/test_ep.py compares the two).
 """
 
 import numba
@@ -30,7 +46,12 @@ def constants(values):
     return k
 
 
-@numba.njit(cache=True)
+def is_nonlinear(k):
+    """True if s(v) is not identically zero (D depends on v)."""
+    return bool(k[I_D1] != 0.0 or k[I_D2] != 0.0)
+
+
+@numba.njit(inline="always")
 def pullback(F, Finv):
     """Finv = F^-1; returns J = det F."""
     a = F
@@ -50,24 +71,66 @@ def pullback(F, Finv):
     return d
 
 
-@numba.njit(cache=True)
-def diffusion_tensor(v, F, f0, k, D, dD):
-    """D = D(v, F) and dD = dD/dv (3 x 3 each) for fibre direction f0 (unit, reference)."""
-    Finv = np.empty((3, 3))
+@numba.njit(inline="always")
+def pulled_back_identity(F, Finv, N):
+    """N = N(F) = J C^-1 = J F^-1 F^-T (3 x 3), the tensor that s(v) multiplies; Finv is
+    scratch (F^-1 on return).  Returns J."""
     J = pullback(F, Finv)
-    # J C^-1 = J F^-1 F^-T
-    iso = k[I_D0] / 2.0 + k[I_D1] * v + k[I_D2] * v * v
-    diso = k[I_D1] + 2.0 * k[I_D2] * v
-    # F^-1 f with f = F f0 is f0 itself; the normalised variant divides by |F f0|.
-    scale = 1.0
-    if k[I_NORMALISED] != 0.0:
-        s = 0.0
-        for i in range(3):
-            fi = F[i, 0] * f0[0] + F[i, 1] * f0[1] + F[i, 2] * f0[2]
-            s += fi * fi
-        scale = 1.0 / s
     for i in range(3):
         for j in range(3):
-            cinv = Finv[i, 0] * Finv[j, 0] + Finv[i, 1] * Finv[j, 1] + Finv[i, 2] * Finv[j, 2]
-            D[i, j] = iso * J * cinv + k[I_D0] / 2.0 * J * scale * f0[i] * f0[j]
-            dD[i, j] = diso * J * cinv
+            N[i, j] = J * (Finv[i, 0] * Finv[j, 0] + Finv[i, 1] * Finv[j, 1]
+                           + Finv[i, 2] * Finv[j, 2])
+    return J
+
+
+@numba.njit(inline="always")
+def fibre_scale(F, f0, k):
+    """J F^-1 (f (x) f) F^-T = J c f0 (x) f0: c = 1 for f = F f0, c = 1 / |F f0|^2 for the
+    normalised variant (F^-1 f is f0 or f0 / |F f0|)."""
+    if k[I_NORMALISED] == 0.0:
+        return 1.0
+    s = 0.0
+    for i in range(3):
+        fi = F[i, 0] * f0[0] + F[i, 1] * f0[1] + F[i, 2] * f0[2]
+        s += fi * fi
+    return 1.0 / s
+
+
+@numba.njit(inline="always")
+def self_diffusion(v, k):
+    """s(v) = D1 v + D2 v^2, the v-dependent factor of N(F) (s(0) = 0)."""
+    return (k[I_D1] + k[I_D2] * v) * v
+
+
+@numba.njit(inline="always")
+def self_diffusion_slope(v, k):
+    """s'(v) = D1 + 2 D2 v."""
+    return k[I_D1] + 2.0 * k[I_D2] * v
+
+
+@numba.njit(inline="always")
+def rest_tensor(F, f0, k, Finv, N, D):
+    """D = D(0, F) = D0/2 N(F) + D0/2 J c f0 (x) f0 (fibre_scale); also fills N = N(F)
+    (Finv is scratch).  Returns J."""
+    J = pulled_back_identity(F, Finv, N)
+    half = k[I_D0] / 2.0
+    fib = half * J * fibre_scale(F, f0, k)
+    for i in range(3):
+        for j in range(3):
+            D[i, j] = half * N[i, j] + fib * f0[i] * f0[j]
+    return J
+
+
+@numba.njit(cache=True)
+def diffusion_tensor(v, F, f0, k, D, dD):
+    """D = D(v, F) and dD = dD/dv (3 x 3 each) for fibre direction f0 (unit, reference):
+    D(0, F) + s(v) N(F) and s'(v) N(F)."""
+    Finv = np.empty((3, 3))
+    N = np.empty((3, 3))
+    rest_tensor(F, f0, k, Finv, N, D)
+    s = self_diffusion(v, k)
+    ds = self_diffusion_slope(v, k)
+    for i in range(3):
+        for j in range(3):
+            D[i, j] += s * N[i, j]
+            dD[i, j] = ds * N[i, j]

@@ -1,4 +1,4 @@
-"""The thermo-electric two-variable Karma model (paper eqs. (2.4)-(2.5); MODEL.md,
+"""The thermo-electric two-variable Karma model (paper eqs. (2.4)-(2.5); docs/model.md,
 "Electrophysiology").
 
     dv/dt = f(v, n) / tau_v(T) + I_ext        (plus diffusion, elsewhere)
@@ -10,7 +10,8 @@
     tau_n(T) = tau_n0 mu^(-(T - T0)/10)          (Q10 law)
 Note the paper's two constants: v* = 1.5415 ("vs" here) multiplies the bracket, v_star = 3
 is the tanh threshold.  Units: time ms, temperature degC, v and n dimensionless.
-Constants arrays follow KARMA's order; the I_* integers index them.
+Constants arrays follow KARMA's order; the I_* integers index them.  The solvers see these
+laws through the ionic model interface (plexem.physics.cell_model.KARMA_ACTIVATION).
 """
 
 import math

@@ -1,6 +1,7 @@
-"""The thermo-electric monodomain solver: v, n, xi on Q1 nodes, advanced by PETSc TS ARKIMEX.
+"""The thermo-electric monodomain solver: the cell model's states (v, n, xi for the paper's
+model) on Q1 nodes, advanced by PETSc TS ARKIMEX.
 
-Semi-discrete system (paper eqs. (3.2d)-(3.2f); MODEL.md "Electrophysiology"):
+Semi-discrete system (paper eqs. (3.2d)-(3.2f); docs/model.md "Electrophysiology"):
 
     M dv/dt + K(v, F) v = M (f(v, n)/tau_v(T) + I_ext)      consistent mass M for v
     dn/dt  = g(v, n)/tau_n(T),   dxi/dt = l(xi, n)/tau_xi(T)   (lumped mass, nodal)
@@ -8,10 +9,12 @@ Semi-discrete system (paper eqs. (3.2d)-(3.2f); MODEL.md "Electrophysiology"):
 written as TS's F(t, U, Udot) = G(t, U) with
     F = [M vdot + K(v, F) v ; ndot ; xidot]   (I-function: the stiff diffusion, Newton)
     G = nodal reactions and stimulus          (RHS function: explicit)
-The reactions are evaluated at the nodes (the "ionic current interpolation" of openCARP /
-CARP): with a mass matrix in F, PETSc's ARKIMEX needs G in Udot units, and nodal G makes
-M (Udot - G) + K U = 0 the consistent Galerkin scheme with an interpolated reaction.  The
-paper integrates f(v_h) at quadrature points instead; the two differ by O(h^2).
+The reactions come from an ionic model (plexem.physics.cell_model: the paper's Karma model
+with cell shortening by default) and are evaluated at the nodes (the "ionic current
+interpolation" of openCARP / CARP): with a mass matrix in F, PETSc's ARKIMEX needs G in
+Udot units, and nodal G makes M (Udot - G) + K U = 0 the consistent Galerkin scheme with an
+interpolated reaction.  The paper integrates f(v_h) at quadrature points instead; the two
+differ by O(h^2).
 
 The default ARKIMEX type "ars111" is exactly the paper's scheme, one implicit solve per
 step: backward Euler for the diffusion at t + dt, forward Euler for the reactions at t.
@@ -22,29 +25,32 @@ used later (2c, 2d, 3, 4, 5, a2, ...) assume an identity mass (F = Udot + f(U));
 ``-ep_mass lumped``, which divides the v rows by the lumped mass (F = Udot + M_L^-1 K v).
 With the consistent mass only ars111, 1bee, l2 and ars122 are consistent; others are refused.
 
-Linear algebra.  Only v diffuses: the I-Jacobian is shift * M + dK(v)/dv on the v rows and
-shift * I on the n and xi rows.  The v operators live on a scalar Q1 space (27 nonzeros per
-row): the mass M, the v-independent stiffness K0 = K(0) (isotropic D0/2 part plus the fibre
-term), and the exact v-block Jacobian J_v.  The TS Jacobian is an AIJ matrix over (v, n, xi)
-with exactly that sparsity (v rows couple to v columns only, n and xi rows are diagonal):
-29 nonzeros per node instead of the 243 of DMCreateMatrix's 3x3 blocks (MatMult on the
-reference slab: 1.1 ms instead of 22.7).  The residual is M vdot + K0 v + R1(v), where
-R1(v) = int (D1 v + D2 v^2) J C^-1 grad v . grad w is integrated at the same Gauss points as
-the generic form by a compiled loop over precomputed per-point tensors (P = w det J invJ
-(J C^-1) invJ^T, six numbers per point), sum-factorised over the tensor-product Q1 basis and
-Gauss rule (measured on the reference slab, same conditions: 6.3 ms CPU per evaluation
-against 11.5 for the direct 8 x 8 tabulation); with D1 = D2 = 0 the residual is two MatMults.
-The v-block Jacobian shift M + K0 + dR1/dv is assembled by a compiled loop straight into the
-CSR values (rows owned by other ranks through MatSetValuesLocal); -ep_jacobian_assembly generic
-uses the generic Form instead.  Both equal the generic assembly to round-off
-(tests/test_ep.py).  PETSc's ARKIMEX makes two calls per ars111 step whose results have
-weight zero in the scheme: the I-function at the explicit first stage (t_n, U_n, Udot = 0),
-stored as that stage's slope, which At[1, 0] = bt[0] = 0 never use, and the RHS G at the
-last stage (t_n + dt, U_n+1), which b[1] = 0 and the absence of a later stage never use.
-While ``run`` steps an ars111 TS the callbacks recognise them by their time (t_n, resp.
+The diffusion.  plexem.physics.diffusion writes the law once, split as
+D(v, F) = D(0, F) + s(v) N(F) with N(F) = J C^-1 and s(v) = D1 v + D2 v^2.  Only v
+diffuses: the v operators live on a scalar Q1 space (27 nonzeros per row): the mass M, the
+v-independent stiffness K0 = K(D(0, F)) and the exact v-block Jacobian J_v.  K0 and the
+per-point tensors P = w det J invJ N(F) invJ^T (six numbers per Gauss point) are computed
+from F at the Gauss points (per cell or per point) by one compiled loop, at construction
+and by ``set_deformation``.  The residual is M vdot + K0 v + R1(v) with
+R1(v) = int s(v) N(F) grad v . grad w, integrated at the same Gauss points as the generic
+form by a compiled loop over P, sum-factorised over the tensor-product Q1 basis and Gauss
+rule; with D1 = D2 = 0 the residual is two MatMults.  The v-block Jacobian
+shift M + K0 + dR1/dv is assembled by a compiled loop straight into the CSR values (rows
+owned by other ranks through MatSetValuesLocal); -ep_jacobian_assembly generic uses the
+generic Form of plexem.physics.monodomain instead.  Both equal the generic assembly to
+round-off (tests/test_ep.py).  The TS Jacobian is an AIJ matrix over (v, n, xi) with exactly
+the sparsity it needs (v rows couple to v columns only, n and xi rows are diagonal), not the
+full 3 x 3 blocks of DMCreateMatrix.
+
+PETSc's ARKIMEX makes two calls per ars111 step whose results have weight zero in the
+scheme: the I-function at the explicit first stage (t_n, U_n, Udot = 0), stored as that
+stage's slope, which At[1, 0] = bt[0] = 0 never use, and the RHS G at the last stage
+(t_n + dt, U_n+1), which b[1] = 0 and the absence of a later stage never use.  While
+``run`` steps an ars111 TS the callbacks recognise them by their time (t_n, resp.
 t_n + dt, against TSGetTime = t_n) and return zeros: the step is bitwise unchanged
 (tests/test_ep.py) and costs two evaluations less.  Newton starts from the explicit Euler
 predictor U_n + dt G(t_n, U_n) (ars111; -ep_initial_guess previous keeps PETSc's U_n).
+
 Reusing the Jacobian and preconditioner between Newton iterations and steps is PETSc's
 -ep_snes_lag_jacobian / -ep_snes_lag_preconditioner (with ..._persists); the residual is
 always exact, so the |F|_inf test stays honest.  A lagged Jacobian is rebuilt by ``run``
@@ -67,22 +73,25 @@ from plexem.fem.assembly import Aux, Form
 from plexem.fem.reference import XI_NODES, gauss_1d
 from plexem.fem.space import Field, FunctionSpace
 from plexem.fem.standard import mass_first_jacobian, unit_source_first
-from plexem.mesh._bulk import range_offsets
 from plexem.petsc import CSRArrays, aij_blocks, init, register_imex_euler
-from plexem.physics import activation, karma, monodomain
-from plexem.physics.activation import ACTIVATION
-from plexem.physics.diffusion import DIFFUSION, I_D1, I_D2, pullback
+from plexem.physics import monodomain
+from plexem.physics.cell_model import KARMA_ACTIVATION
+from plexem.physics.diffusion import (
+    DIFFUSION,
+    is_nonlinear,
+    rest_tensor,
+    self_diffusion,
+    self_diffusion_slope,
+)
 from plexem.physics.diffusion import constants as diffusion_constants
-from plexem.physics.karma import KARMA
 from plexem.solvers.nonlinear import SolverDivergedError, _reason_name
 
 PETSc = init()
 
-FIELDS = ("v", "n", "xi")
 # PETSc log events (-log_view, scaling/bench_ep.py): where an EP step spends its time.
 EVENTS = {name: PETSc.Log.Event(name) for name in ("EPIFunction", "EPIJacobian", "EPReaction")}
-# Consistent with a non-identity mass in F (measured: orders 1, 2, 2 on a scalar ODE with
-# mass 3; 2c/2d/2e/3/4/a2 lose all accuracy there).
+# The ARKIMEX types consistent with a non-identity mass in F; the others reuse the slope of
+# their explicit first stage, which assumes F = Udot + f(U).
 CONSISTENT_MASS_TYPES = ("ars111", "1bee", "l2", "ars122")
 
 
@@ -91,32 +100,110 @@ def parameter_values(pset):
     return {n: options.get_real(pset.prefix + n, pset.defaults[n]) for n in pset.names}
 
 
+# -- compiled loops ---------------------------------------------------------------------------
 @numba.njit(cache=True)
-def _point_tensors(invj, wdet, F, per_point, out):
-    """out[c, q] = w det J invJ (J_F C^-1) invJ^T as (xx, yy, zz, xy, xz, yz), where J_F C^-1
-    = det F F^-1 F^-T; F is (ncells, 9) or, with per_point, (ncells, nq, 9)."""
-    nc, nq = wdet.shape
+def _fibres_at_points(phi, cell_vertices, nodal, out):
+    """out[c, q] = sum_b phi_b(x_q) f0[vertex b of c]: nodal fibres at the Gauss points, as
+    the generic loops interpolate them (not renormalised)."""
+    for c in range(out.shape[0]):
+        for q in range(out.shape[1]):
+            for k in range(3):
+                s = 0.0
+                for b in range(8):
+                    s += phi[q, b] * nodal[cell_vertices[c, b], k]
+                out[c, q, k] = s
+
+
+@numba.njit(inline="always")
+def _congruence(g, A, w, T, out):
+    """out = w g A g^T (A symmetric) as (xx, yy, zz, xy, xz, yz); g = invJ at the point,
+    with physical gradients g^T times the reference ones; T: 3 x 3 scratch."""
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = g[i, 0] * A[0, j] + g[i, 1] * A[1, j] + g[i, 2] * A[2, j]
+    for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
+        out[k] = w * (T[i, 0] * g[j, 0] + T[i, 1] * g[j, 1] + T[i, 2] * g[j, 2])
+
+
+@numba.njit(inline="always")
+def _scatter(c, ke, pos, ad, ao, ghost_vals, gk):
+    """Adds cell c's element matrix ke (8 x 8) into the CSR values: pos[c, 8 i + j] >= 0 in
+    ad, -(k + 2) at k in ao, -1 for a row owned by another rank.  A cell with such rows
+    copies them to ghost_vals[gk] (its other rows zero) and returns gk + 1, else gk."""
+    ghost = False
+    for i in range(8):
+        for j in range(8):
+            k = pos[c, 8 * i + j]
+            if k >= 0:
+                ad[k] += ke[i, j]
+            elif k == -1:
+                ghost = True
+            else:
+                ao[-k - 2] += ke[i, j]
+    if not ghost:
+        return gk
+    for i in range(8):
+        mine = pos[c, 8 * i] != -1
+        for j in range(8):
+            ghost_vals[gk, i, j] = 0.0 if mine else ke[i, j]
+    return gk + 1
+
+
+@numba.njit(cache=True)
+def _deformation_operators(cell_dofs, tab, invj, wdet, F, fibre, k, ptens, pos, ad, ao,
+                           ghost_vals):
+    """From F at the Gauss points: adds K0 = int D(0, F) grad phi_j . grad phi_i
+    (plexem.physics.diffusion.rest_tensor) into the CSR values ad / ao (see _scatter), and,
+    if ptens has rows, sets ptens[c, q] = w det J invJ N(F) invJ^T, the tensor of the
+    v-dependent part s(v) N(F) (_nonlinear_residual, _nonlinear_jacobian).
+
+    F (ncells, 1 or nq, 9) row-major and fibre (ncells, 1 or nq, 3): per cell or per point;
+    tab[q] = (phi, d phi / d xi_0, d phi / d xi_1, d phi / d xi_2) at point q."""
+    nc = cell_dofs.shape[0]
+    nq = tab.shape[0]
+    point_f = F.shape[1] > 1
+    point_fib = fibre.shape[1] > 1
+    want = ptens.shape[0] > 0
     Fm = np.empty((3, 3))
     Fi = np.empty((3, 3))
-    A = np.empty((3, 3))
+    N = np.empty((3, 3))
+    D = np.empty((3, 3))
     T = np.empty((3, 3))
+    f0 = np.empty(3)
+    p = np.empty(6)
+    ke = np.empty((8, 8))
+    pg = np.empty((8, 3))
+    gk = 0
     for c in range(nc):
+        for i in range(8):
+            for j in range(8):
+                ke[i, j] = 0.0
         for q in range(nq):
+            qf = q if point_f else 0
             for i in range(3):
                 for j in range(3):
-                    Fm[i, j] = F[c, q, 3 * i + j] if per_point else F[c, 0, 3 * i + j]
-            det = pullback(Fm, Fi)
+                    Fm[i, j] = F[c, qf, 3 * i + j]
+            qa = q if point_fib else 0
             for i in range(3):
-                for j in range(3):
-                    A[i, j] = det * (Fi[i, 0] * Fi[j, 0] + Fi[i, 1] * Fi[j, 1]
-                                     + Fi[i, 2] * Fi[j, 2])
+                f0[i] = fibre[c, qa, i]
+            rest_tensor(Fm, f0, k, Fi, N, D)
             g = invj[c, q]
-            for i in range(3):
-                for j in range(3):
-                    T[i, j] = g[i, 0] * A[0, j] + g[i, 1] * A[1, j] + g[i, 2] * A[2, j]
             w = wdet[c, q]
-            for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
-                out[c, q, k] = w * (T[i, 0] * g[j, 0] + T[i, 1] * g[j, 1] + T[i, 2] * g[j, 2])
+            if want:
+                _congruence(g, N, w, T, p)
+                for s in range(6):
+                    ptens[c, q, s] = p[s]
+            _congruence(g, D, w, T, p)
+            t = tab[q]
+            for j in range(8):
+                pg[j, 0] = p[0] * t[1, j] + p[3] * t[2, j] + p[4] * t[3, j]
+                pg[j, 1] = p[3] * t[1, j] + p[1] * t[2, j] + p[5] * t[3, j]
+                pg[j, 2] = p[4] * t[1, j] + p[5] * t[2, j] + p[2] * t[3, j]
+            for i in range(8):
+                b0, b1, b2 = t[1, i], t[2, i], t[3, i]
+                for j in range(8):
+                    ke[i, j] += b0 * pg[j, 0] + b1 * pg[j, 1] + b2 * pg[j, 2]
+        gk = _scatter(c, ke, pos, ad, ao, ghost_vals, gk)
 
 
 @numba.njit(inline="always")
@@ -134,17 +221,18 @@ def _line_t(bd, w0, w1, wd):
 
 
 @numba.njit(cache=True, fastmath=True)
-def _nonlinear_residual(cell_dofs, lex, bd, ptens, d1, d2, vloc, rloc):
-    """rloc += int (d1 v + d2 v^2) (J C^-1 grad v) . grad w over every cell (Q1, scalar) on
-    the 2 x 2 x 2 Gauss rule, by sum factorisation: Q1 and the rule are tensor products, so
-    v and its reference gradient at the 8 points come from 1D interpolation along x, y, z
-    (_line), and d phi / d xi_k does not vary along xi_k, so each flux component is summed
-    along its own direction before the transposed passes (_line_t).  Same integral as the
-    direct 8 x 8 tabulation (to round-off), half the work.
+def _nonlinear_residual(cell_dofs, lex, bd, ptens, k, vloc, rloc):
+    """rloc += int s(v) (N(F) grad v) . grad w over every cell (Q1, scalar) on the
+    2 x 2 x 2 Gauss rule, s = plexem.physics.diffusion.self_diffusion, by sum
+    factorisation: Q1 and the rule are tensor products, so v and its reference gradient at
+    the 8 points come from 1D interpolation along x, y, z (_line), and d phi / d xi_k does
+    not vary along xi_k, so each flux component is summed along its own direction before
+    the transposed passes (_line_t).  Same integral as the direct 8 x 8 tabulation (to
+    round-off), half the work.
 
     lex[a + 2 b + 4 c]: the cell's node at reference corner (a, b, c); Gauss point
     p + 2 q + 4 r sits at (x_p, x_q, x_r) (plexem.fem.reference.gauss_hex); ptens: the
-    per-point tensors of _point_tensors."""
+    per-point tensors of _deformation_operators; k: the diffusion constants."""
     nc = cell_dofs.shape[0]
     u = np.empty(8)   # nodal values (lexicographic), then the cell's residual
     vq = np.empty(8)  # v at the points
@@ -156,8 +244,8 @@ def _nonlinear_residual(cell_dofs, lex, bd, ptens, d1, d2, vloc, rloc):
     sz = np.empty(4)
     for cell in range(nc):
         dofs = cell_dofs[cell]
-        for k in range(8):
-            u[k] = vloc[dofs[lex[k]]]
+        for i in range(8):
+            u[i] = vloc[dofs[lex[i]]]
         for c in range(2):  # x-lines of the face z = c, then y-lines of their results
             x00, x10, xd0 = _line(bd, u[4 * c], u[4 * c + 1])
             x01, x11, xd1 = _line(bd, u[4 * c + 2], u[4 * c + 3])
@@ -167,21 +255,21 @@ def _nonlinear_residual(cell_dofs, lex, bd, ptens, d1, d2, vloc, rloc):
             if c == 0:
                 a00, a10, a01, a11, ay0, ay1, az0, az1 = y00, y10, y01, y11, yd0, yd1, z0, z1
             else:  # z-lines between the two faces
-                for k, (lo, hi) in enumerate(((a00, y00), (a10, y10), (a01, y01), (a11, y11))):
-                    vq[k], vq[4 + k], gz[k] = _line(bd, lo, hi)
+                for i, (lo, hi) in enumerate(((a00, y00), (a10, y10), (a01, y01), (a11, y11))):
+                    vq[i], vq[4 + i], gz[i] = _line(bd, lo, hi)
                 gy[0], gy[2], _ = _line(bd, ay0, yd0)
                 gy[1], gy[3], _ = _line(bd, ay1, yd1)
                 gx[0], gx[2], _ = _line(bd, az0, z0)
                 gx[1], gx[3], _ = _line(bd, az1, z1)
-        for k in range(4):
-            sx[k] = 0.0
-            sy[k] = 0.0
-            sz[k] = 0.0
+        for i in range(4):
+            sx[i] = 0.0
+            sy[i] = 0.0
+            sz[i] = 0.0
         pt = ptens[cell]
         for i in range(8):
             p, q, r = i & 1, (i >> 1) & 1, i >> 2
             g0, g1, g2 = gx[q + 2 * r], gy[p + 2 * r], gz[p + 2 * q]
-            a = (d1 + d2 * vq[i]) * vq[i]
+            a = self_diffusion(vq[i], k)
             sx[q + 2 * r] += a * (pt[i, 0] * g0 + pt[i, 3] * g1 + pt[i, 4] * g2)
             sy[p + 2 * r] += a * (pt[i, 3] * g0 + pt[i, 1] * g1 + pt[i, 5] * g2)
             sz[p + 2 * q] += a * (pt[i, 4] * g0 + pt[i, 5] * g1 + pt[i, 2] * g2)
@@ -192,8 +280,8 @@ def _nonlinear_residual(cell_dofs, lex, bd, ptens, d1, d2, vloc, rloc):
             e0, e1 = _line_t(bd, bz0 * sx[0] + bz1 * sx[2], bz0 * sx[1] + bz1 * sx[3], 0.0)
             u[4 * c], u[4 * c + 1] = _line_t(bd, w0, v0, e0)
             u[4 * c + 2], u[4 * c + 3] = _line_t(bd, w1, v1, e1)
-        for k in range(8):
-            rloc[dofs[lex[k]]] += u[k]
+        for i in range(8):
+            rloc[dofs[lex[i]]] += u[i]
 
 
 _MISSING = -(2 ** 62)
@@ -201,18 +289,18 @@ _MISSING = -(2 ** 62)
 
 @numba.njit(cache=True)
 def _cell_positions(cell_dofs, rowl, cold, colo, iad, jad, iao, jao):
-    """pos[c, i, j]: where entry (i, j) of cell c's element matrix goes: k >= 0 the value
-    index in the diagonal block, -(k + 2) the value index in the off-diagonal block, -1 a row
-    owned by another rank; _MISSING if the entry is missing from the pattern."""
+    """pos[c, 8 i + j]: where entry (i, j) of cell c's element matrix goes: k >= 0 the value
+    index in the diagonal block, -(k + 2) the value index in the off-diagonal block, -1 a
+    row owned by another rank; _MISSING if the entry is missing from the pattern."""
     nc = cell_dofs.shape[0]
-    pos = np.empty((nc, 8, 8), dtype=np.int64)
+    pos = np.empty((nc, 64), dtype=np.int64)
     for c in range(nc):
         for i in range(8):
             r = rowl[cell_dofs[c, i]]
             for j in range(8):
                 lj = cell_dofs[c, j]
                 if r < 0:
-                    pos[c, i, j] = -1
+                    pos[c, 8 * i + j] = -1
                     continue
                 found = _MISSING
                 if cold[lj] >= 0:
@@ -228,21 +316,19 @@ def _cell_positions(cell_dofs, rowl, cold, colo, iad, jad, iao, jao):
                         found = lo
                 elif colo[lj] >= 0:  # (compressed columns of Ao need not be sorted)
                     col = colo[lj]
-                    for k in range(iao[r], iao[r + 1]):
-                        if jao[k] == col:
-                            found = -(k + 2)
+                    for m in range(iao[r], iao[r + 1]):
+                        if jao[m] == col:
+                            found = -(m + 2)
                             break
-                pos[c, i, j] = found
+                pos[c, 8 * i + j] = found
     return pos
 
 
 @numba.njit(cache=True, fastmath=True)
-def _nonlinear_jacobian(cell_dofs, tab, ptens, d1, d2, vloc, pos, ad, ao, ghost_cells,
-                        ghost_vals):
-    """Adds the Jacobian of _nonlinear_residual, int a(v) P grad phi_j . grad phi_i +
-    a'(v) phi_j P grad v . grad phi_i with a = d1 v + d2 v^2, into the CSR values ad / ao
-    at pos; element matrices of ghost_cells (cells with rows owned elsewhere) also go to
-    ghost_vals (len(ghost_cells) x 8 x 8) for MatSetValuesLocal."""
+def _nonlinear_jacobian(cell_dofs, tab, ptens, k, vloc, pos, ad, ao, ghost_vals):
+    """Adds the Jacobian of _nonlinear_residual, int s(v) P grad phi_j . grad phi_i +
+    s'(v) phi_j P grad v . grad phi_i (s, s' of plexem.physics.diffusion), into the CSR
+    values ad / ao at pos (ghost rows to ghost_vals, see _scatter)."""
     nc = cell_dofs.shape[0]
     nq = tab.shape[0]
     ve = np.empty(8)
@@ -265,8 +351,8 @@ def _nonlinear_jacobian(cell_dofs, tab, ptens, d1, d2, vloc, pos, ad, ao, ghost_
                 g0 += t[1, i] * ve[i]
                 g1 += t[2, i] * ve[i]
                 g2 += t[3, i] * ve[i]
-            a = (d1 + d2 * vq) * vq
-            da = d1 + 2.0 * d2 * vq
+            a = self_diffusion(vq, k)
+            da = self_diffusion_slope(vq, k)
             p0, p1, p2 = ptens[c, q, 0], ptens[c, q, 1], ptens[c, q, 2]
             p3, p4, p5 = ptens[c, q, 3], ptens[c, q, 4], ptens[c, q, 5]
             s0 = da * (p0 * g0 + p3 * g1 + p4 * g2)
@@ -281,42 +367,7 @@ def _nonlinear_jacobian(cell_dofs, tab, ptens, d1, d2, vloc, pos, ad, ao, ghost_
                 gi = b0 * s0 + b1 * s1 + b2 * s2
                 for j in range(8):
                     ke[i, j] += b0 * pg[j, 0] + b1 * pg[j, 1] + b2 * pg[j, 2] + gi * t[0, j]
-        ghost = False
-        for i in range(8):
-            for j in range(8):
-                k = pos[c, i, j]
-                if k >= 0:
-                    ad[k] += ke[i, j]
-                elif k == -1:
-                    ghost = True
-                else:
-                    ao[-k - 2] += ke[i, j]
-        if ghost:
-            for i in range(8):
-                r = pos[c, i, 0]
-                for j in range(8):
-                    ghost_vals[gk, i, j] = ke[i, j] if r == -1 else 0.0
-            gk += 1
-
-
-@numba.njit(cache=True)
-def _thermal_rates(temperature, kk, ka, out):
-    """out[i] = (1/tau_v, 1/tau_n, 1/tau_xi) at the nodes' temperatures."""
-    for i in range(temperature.shape[0]):
-        out[i, 0] = 1.0 / karma.tau_v(temperature[i], kk)
-        out[i, 1] = 1.0 / karma.tau_n(temperature[i], kk)
-        out[i, 2] = 1.0 / activation.tau_xi(temperature[i], ka)
-
-
-@numba.njit(cache=True)
-def _nodal_reactions(state, rates, kk, ka, out):
-    """plexem.physics.cell_model.cell_rhs at every node, with the thermal factors (which
-    depend on the fixed temperature only) computed once by _thermal_rates."""
-    for i in range(state.shape[0]):
-        v, n, xi = state[i, 0], state[i, 1], state[i, 2]
-        out[i, 0] = karma.reaction(v, n, kk) * rates[i, 0]
-        out[i, 1] = karma.recovery(v, n, kk) * rates[i, 1]
-        out[i, 2] = activation.shortening_rate(xi, n, ka) * rates[i, 2]
+        gk = _scatter(c, ke, pos, ad, ao, ghost_vals, gk)
 
 
 def _sum_factorisation_tables(quadrature):
@@ -334,29 +385,41 @@ def _sum_factorisation_tables(quadrature):
 
 
 class EPSolver:
-    """TS ARKIMEX for (v, n, xi) on a mesh; fields exposed as arrays for the coupling.
+    """TS ARKIMEX for the cell model's states on a mesh; fields exposed as arrays for the
+    coupling.
 
     ``temperature``: nodal array (local vertices) in degC.  ``pulses``: stimulus Pulses.
-    ``fibres``: f0 per cell (ncells x 3) or per vertex (nverts x 3), default x.
-    ``deformation``: F per cell (ncells x 9) or per quadrature point (ncells x nq x 9),
-    default identity; ``set_deformation`` updates it between steps.
+    ``model``: a plexem.physics.cell_model.IonicModel (default KARMA_ACTIVATION, whose
+    parameters are ``karma`` and ``activation``, {name: value} each; another model takes
+    ``parameters``, one such dict per parameter set).  ``fibres``: f0 per cell (ncells x 3)
+    or per vertex (nverts x 3), default x.  ``deformation``: F per cell (ncells x 9) or per
+    quadrature point (ncells x nq x 9), default identity; ``set_deformation`` replaces it
+    (same shape) between steps or from the post-step hook.
     Matrices: ``mass`` (consistent mass of v, scalar space ``vspace``), ``stiffness`` (K0),
-    ``jacobian`` (the TS I-Jacobian over (v, n, xi)).
+    ``jacobian`` (the TS I-Jacobian over the states).
     """
 
     def __init__(self, mesh, temperature, pulses=(), karma=None, activation=None,
-                 diffusion=None, fibres=None, deformation=None, prefix="ep_", reactions=True):
+                 diffusion=None, fibres=None, deformation=None, prefix="ep_", reactions=True,
+                 model=None, parameters=None):
         self.mesh = mesh
         self.reactions = bool(reactions)
         self.prefix = prefix
         options.register_prefix(prefix)
-        self.space = FunctionSpace(mesh, [Field(f, "Q1", 1) for f in FIELDS], name="ep")
-        self.vspace = FunctionSpace(mesh, [Field("v", "Q1", 1)], name="ep_v")
-        self.karma = KARMA.array(karma or KARMA.defaults)
-        self.activation = ACTIVATION.array(activation or ACTIVATION.defaults)
+        self.model = model or KARMA_ACTIVATION
+        if self.model is KARMA_ACTIVATION and parameters is None:
+            parameters = [karma, activation]
+        elif karma is not None or activation is not None:
+            raise ValueError("karma= and activation= set the default model's parameters; "
+                             "give another model's as parameters=")
+        self.cell_constants = self.model.constants(parameters)
+        self.nstates = self.model.nstates
+        self.space = FunctionSpace(mesh, [Field(f, "Q1", 1) for f in self.model.states],
+                                   name="ep")
+        self.vspace = FunctionSpace(mesh, [Field(self.model.states[0], "Q1", 1)], name="ep_v")
         kd = diffusion_constants(diffusion or DIFFUSION.defaults)
         self.constants = np.concatenate([kd, [0.0, 1.0]])  # SHIFT, MASS (monodomain.py)
-        self.nonlinear = bool(kd[I_D1] != 0.0 or kd[I_D2] != 0.0)
+        self.nonlinear = is_nonlinear(kd)
         self.mass_mode = options.get_string(prefix + "mass", "consistent",
                                             choices=("consistent", "lumped"))
         self.linf_atol = options.get_real(prefix + "snes_linf_atol", 1e-7, nonnegative=True)
@@ -366,14 +429,17 @@ class EPSolver:
         # The exact v-block Jacobian (generic compiled assembly of the monodomain kernels).
         self.form = Form(self.vspace, monodomain.residual, monodomain.jacobian,
                          constants=self.constants, aux=self.aux)
+        q = self.form.quadrature
+        self._tab = np.ascontiguousarray(np.concatenate(
+            [q.phi[:, None, :], q.dphi.transpose(0, 2, 1)], axis=1))
+        self._lex, self._line_tables = _sum_factorisation_tables(q)
         self._owned_layout()
         temperature = np.asarray(temperature, dtype=float)
         if temperature.shape != (mesh.num_vertices,) or not np.all(np.isfinite(temperature)):
             raise ValueError("temperature must be a finite value per local vertex")
         self.temperature = temperature
         self.temperature_owned = np.ascontiguousarray(temperature[self.owned_vertices])
-        self._rates = np.empty((len(self.owned_vertices), 3))
-        _thermal_rates(self.temperature_owned, self.karma, self.activation, self._rates)
+        self._rates = self.model.rates(self.temperature_owned, self.cell_constants)
         self.pulses = list(pulses)
         self.pulse_masks = [np.ascontiguousarray(p.mask(mesh)[self.owned_vertices])
                             for p in self.pulses]
@@ -384,12 +450,16 @@ class EPSolver:
         self._rv = self._v.duplicate()
         self._vloc = self.vspace.create_local_vec()
         self._rloc = self.vspace.create_local_vec()
+        self.stiffness = None
+        self._pos = None
+        self._expand_map = None
         self._build_mass()
         self._build_stiffness()
         self._build_jacobian()
         self._build_ts()
         self.state = self.space.create_global_vec()
-        self.state.zeroEntries()  # resting state v = n = xi = 0
+        self.state.zeroEntries()
+        self.state.getArray().reshape(-1, self.nstates)[:] = self.model.initial_state()
         self.newton_its = []
         self.ksp_its = []
         self._jacobian_dt = None
@@ -400,10 +470,10 @@ class EPSolver:
         nq = self.vspace.quadrature.points.shape[0]
         if fibres is None:
             fibres = np.tile([1.0, 0.0, 0.0], (mesh.num_cells, 1))
-        fibres = np.asarray(fibres, dtype=float)
+        fibres = np.array(fibres, dtype=float)
         if deformation is None:
             deformation = np.tile(np.eye(3).ravel(), (mesh.num_cells, 1))
-        deformation = np.asarray(deformation, dtype=float)
+        deformation = np.array(deformation, dtype=float)  # a copy: set_deformation writes it
         nodal = fibres if fibres.shape == (mesh.num_vertices, 3) else None
         cell = []
         if nodal is None:
@@ -411,6 +481,11 @@ class EPSolver:
                 raise ValueError(f"fibres must be (ncells, 3) or (nverts, 3), got "
                                  f"{fibres.shape}")
             cell.append(fibres)
+            self._fibre_points = np.ascontiguousarray(fibres[:, None, :])
+        else:
+            self._fibre_points = np.empty((mesh.num_cells, nq, 3))
+            _fibres_at_points(self.vspace.quadrature.phi, mesh.cell_vertices, nodal,
+                              self._fibre_points)
         point = None
         if deformation.shape == (mesh.num_cells, 9):
             cell.append(deformation)
@@ -423,49 +498,81 @@ class EPSolver:
         self.aux = Aux(mesh, nq, nodal=nodal, cell=np.hstack(cell) if cell else None,
                        point=point)
 
+    def _deformation_points(self):
+        """F as (ncells, 1 or nq, 9): per cell or per Gauss point."""
+        if self._deformation_per_point:
+            return self.aux.point
+        return np.ascontiguousarray(self.aux.cell[:, None, -9:])
+
     def set_deformation(self, F):
-        """Use deformation gradients F (same shape as at construction) from now on."""
+        """Use deformation gradients F (the shape given at construction: ncells x 9 or
+        ncells x nq x 9) from now on: K0 and the per-point tensors are recomputed (a lagged
+        Jacobian is rebuilt by the next ``run``)."""
         F = np.asarray(F, dtype=float)
+        shape = self.aux.point.shape if self._deformation_per_point else \
+            (self.mesh.num_cells, 9)
+        if F.shape != shape:
+            raise ValueError(f"set_deformation: F must be {shape}, as at construction, got "
+                             f"{F.shape}")
         if self._deformation_per_point:
             self.aux.point[...] = F
         else:
-            self.aux.cell[:, -9:] = F.reshape(-1, 9)
+            self.aux.cell[:, -9:] = F
         self._build_stiffness()
-        if getattr(self, "_pos", None) is not None:
-            self._refresh_base()
         self._jacobian_dt = -1.0  # a lagged Jacobian is rebuilt by the next run()
 
     def _owned_layout(self):
-        """Owned vertices in the order of the global Vec's (v, n, xi) triples; checks that the
-        scalar v space numbers the vertices the same way (global index of v = 3 x scalar)."""
-        mesh = self.mesh
-        offs = range_offsets(self.space.global_section, mesh.vstart, mesh.vend).astype(np.int64)
-        voffs = range_offsets(self.vspace.global_section, mesh.vstart,
-                              mesh.vend).astype(np.int64)
-        rstart = self.space.create_global_vec().getOwnershipRange()[0]
-        owned = np.flatnonzero(offs >= 0)
-        order = np.argsort(offs[owned])
-        self.owned_vertices = owned[order]
-        pos = (offs[self.owned_vertices] - rstart) // 3
-        assert np.array_equal(pos, np.arange(len(pos))), "unexpected global dof layout"
-        dec = np.where(offs >= 0, offs, -(offs + 1))
-        vdec = np.where(voffs >= 0, voffs, -(voffs + 1))
-        assert np.array_equal(dec, 3 * vdec) and np.array_equal(offs >= 0, voffs >= 0), \
-            "the v space and the (v, n, xi) space number the vertices differently"
-        # Local (ghosted) dof offsets of (v, n, xi) at every local vertex.
-        self._vertex_base = range_offsets(self.space.section, mesh.vstart,
-                                          mesh.vend).astype(np.int64)
+        """Owned vertices in the order of the global Vec's state tuples, the local offsets of
+        every vertex's states and v dof; checks that the scalar v space numbers the vertices
+        as the state space does (global index of v = nstates x the scalar one)."""
+        mesh, ns = self.mesh, self.nstates
+        self._vertex_base = self.space.field_offsets(0)
+        self._vertex_vdof = self.vspace.field_offsets(0)
+        numbers = []
+        for space, width, offsets in ((self.space, ns, self._vertex_base),
+                                      (self.vspace, 1, self._vertex_vdof)):
+            g = space.create_global_vec()
+            arr = g.getArray().reshape(-1, width)
+            start = g.getOwnershipRange()[0] // width
+            arr[:, 0] = start + np.arange(arr.shape[0])
+            loc = space.global_to_local(g)
+            numbers.append(np.rint(loc.getArray(readonly=True)[offsets]).astype(np.int64))
+            loc.destroy()
+            g.destroy()
+        node = numbers[0]
+        assert np.array_equal(node, numbers[1]), \
+            "the v space and the state space number the vertices differently"
+        owned = np.flatnonzero(np.asarray(mesh.vertex_owned, dtype=bool))
+        self.owned_vertices = owned[np.argsort(node[owned], kind="stable")]
+        first = self.state_range()[0]
+        assert np.array_equal(node[self.owned_vertices],
+                              first + np.arange(len(owned))), "unexpected global dof layout"
+        self._local_v_rows = self._vertex_vdof[self.owned_vertices]
+
+    def state_range(self):
+        """(first, end) global node numbers of this rank's owned vertices."""
+        g = self.vspace.create_global_vec()
+        out = g.getOwnershipRange()
+        g.destroy()
+        return out
 
     def _vmatrix(self):
         """A new matrix on the v space: a copy of the pattern of the first one (whose
-        DMCreateMatrix preallocation is the expensive part of the set-up)."""
+        preallocation is the expensive part of the set-up), assembled (zero values)."""
         first = getattr(self, "_first_vmatrix", None)
-        if first is None or not first.assembled:
+        if first is None:
             mat = self.vspace.create_matrix()
+            if mat.getType() not in ("seqaij", "mpiaij"):
+                raise options.OptionError(f"the EP operators need AIJ matrices, got "
+                                          f"{mat.getType()} (-mat_type)")
+            if not mat.assembled:
+                mat.assemble()
             self._first_vmatrix = mat
             return mat
         mat = first.duplicate(copy=False)
         mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
+        if not mat.assembled:
+            mat.assemble()
         return mat
 
     def _build_mass(self):
@@ -484,66 +591,61 @@ class EPSolver:
         zero.destroy()
 
     def _build_stiffness(self):
-        """K0 = K(v = 0) (the Jacobian at v = 0 without mass) and the per-point tensors of the
-        v-dependent part."""
-        vs = self.vspace
-        k = self.constants.copy()
-        k[monodomain.SHIFT] = 0.0
-        k[monodomain.MASS] = 0.0
-        zero = vs.create_global_vec()
-        zero.zeroEntries()
-        if getattr(self, "stiffness", None) is None:
+        """K0 = K(D(0, F)) and the per-point tensors of the v-dependent part, from the
+        current F, by one compiled loop straight into K0's CSR values."""
+        if self.stiffness is None:
             self.stiffness = self._vmatrix()
-        Form(vs, monodomain.residual, monodomain.jacobian, constants=k,
-             aux=self.aux).assemble_jacobian(zero, self.stiffness)
-        zero.destroy()
+            self._setup_insertion(self.stiffness)
+        if self.nonlinear and getattr(self, "_ptens", None) is None:
+            self._ptens = np.empty(self.form.geometry.wdet.shape + (6,))
+        ptens = self._ptens if self.nonlinear else np.zeros((0, 1, 6))
         g = self.form.geometry
-        if self.nonlinear:
-            if self._deformation_per_point:
-                F = self.aux.point
+        k0 = self.stiffness
+        k0.zeroEntries()
+        ad, ao, _ = self._blocks(k0)
+        with CSRArrays(ad) as (_, _, a):
+            if ao is not None:
+                with CSRArrays(ao) as (_, _, b):
+                    _deformation_operators(self.vspace.cell_dofs, self._tab, g.invj, g.wdet,
+                                           self._deformation_points(), self._fibre_points,
+                                           self.constants, ptens, self._pos, a, b,
+                                           self._ghost_vals)
             else:
-                F = np.ascontiguousarray(self.aux.cell[:, None, -9:])
-            q = self.form.quadrature
-            self._tab = np.ascontiguousarray(np.concatenate(
-                [q.phi[:, None, :], q.dphi.transpose(0, 2, 1)], axis=1))
-            self._lex, self._line_tables = _sum_factorisation_tables(q)
-            self._ptens = np.empty(g.wdet.shape + (6,))
-            _point_tensors(g.invj, g.wdet, F, self._deformation_per_point, self._ptens)
+                _deformation_operators(self.vspace.cell_dofs, self._tab, g.invj, g.wdet,
+                                       self._deformation_points(), self._fibre_points,
+                                       self.constants, ptens, self._pos, a, np.zeros(0),
+                                       self._ghost_vals)
+        self._add_ghost_rows(k0)
+        k0.assemble()
+        self._refresh_base()
 
     def _build_jacobian(self):
-        """The v-block Jacobian (scalar AIJ) and the (v, n, xi) AIJ with its exact pattern."""
+        """The v-block Jacobian (scalar AIJ, K0's pattern) and the AIJ over the states with
+        its exact pattern: v rows as J_v's (columns times nstates), other rows diagonal."""
+        ns = self.nstates
         self.jv = self._vmatrix()
-        u = self.vspace.create_global_vec()
-        u.zeroEntries()
-        self.form.constants[monodomain.SHIFT] = 1.0
-        self.form.assemble_jacobian(u, self.jv)
-        u.destroy()
-        ai, aj, av = self.jv.getValuesCSR()
+        self._check_pattern(self.jv)
+        ai, aj, _ = self.jv.getValuesCSR()
         nloc = len(ai) - 1
         rstart = self._v.getOwnershipRange()[0]
         lens = np.diff(ai)
-        lens3 = np.empty(3 * nloc, dtype=np.int64)
-        lens3[0::3] = lens
-        lens3[1::3] = 1
-        lens3[2::3] = 1
-        ai3 = np.zeros(3 * nloc + 1, dtype=np.int64)
-        np.cumsum(lens3, out=ai3[1:])
-        aj3 = np.empty(ai3[-1], dtype=np.int64)
-        vrow = np.repeat(ai3[0:-1:3], lens) + (np.arange(len(aj)) - np.repeat(ai[:-1], lens))
-        self._vpos = vrow
-        aj3[vrow] = 3 * aj
-        rows = 3 * (rstart + np.arange(nloc))
-        self._npos = ai3[1::3][:nloc]
-        self._xipos = ai3[2::3][:nloc]
-        aj3[self._npos] = rows + 1
-        aj3[self._xipos] = rows + 2
+        lensn = np.ones(ns * nloc, dtype=np.int64)
+        lensn[0::ns] = lens
+        ain = np.zeros(ns * nloc + 1, dtype=np.int64)
+        np.cumsum(lensn, out=ain[1:])
+        ajn = np.empty(ain[-1], dtype=np.int64)
+        vrow = np.repeat(ain[0:-1:ns], lens) + (np.arange(len(aj)) - np.repeat(ai[:-1], lens))
+        ajn[vrow] = ns * aj
+        rows = ns * (rstart + np.arange(nloc))
+        for s in range(1, ns):
+            ajn[ain[s::ns][:nloc]] = rows + s
         it = PETSc.IntType
-        self._ai3 = ai3.astype(it)
-        self._aj3 = aj3.astype(it)
-        self._av3 = np.zeros(len(aj3))
-        n3 = 3 * nloc
-        mat = PETSc.Mat().createAIJ(((n3, PETSc.DECIDE), (n3, PETSc.DECIDE)),
-                                    csr=(self._ai3, self._aj3, self._av3),
+        self._ain = ain.astype(it)
+        self._ajn = ajn.astype(it)
+        self._avn = np.zeros(len(ajn))
+        n = ns * nloc
+        mat = PETSc.Mat().createAIJ(((n, PETSc.DECIDE), (n, PETSc.DECIDE)),
+                                    csr=(self._ain, self._ajn, self._avn),
                                     comm=self.vspace.dm.comm)
         mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, True)
         mat.assemble()
@@ -566,8 +668,8 @@ class EPSolver:
                     f"{', '.join(CONSISTENT_MASS_TYPES)} with the consistent mass")
         # ars111's stage equation is M (Y - Z)/dt + K(Y) Y = 0 with Z = U_n + dt G(t_n, U_n):
         # Newton starts from Z (the explicit Euler predictor) rather than from U_n, so its
-        # first residual is the small diffusion term only (measured: one Newton iteration
-        # per step instead of 1.5 to 2).  -ep_initial_guess previous keeps PETSc's U_n.
+        # first residual is the small diffusion term only.  -ep_initial_guess previous keeps
+        # PETSc's U_n.
         guess = options.get_string(p + "initial_guess", "explicit",
                                    choices=("explicit", "previous"))
         self._imex_euler = (options.get_string(p + "ts_type") == "arkimex"
@@ -606,8 +708,8 @@ class EPSolver:
             vs.global_to_local(v, self._vloc)
             self._rloc.zeroEntries()
             _nonlinear_residual(vs.cell_dofs, self._lex, self._line_tables, self._ptens,
-                                self.constants[I_D1], self.constants[I_D2],
-                                self._vloc.getArray(readonly=True), self._rloc.getArray())
+                                self.constants, self._vloc.getArray(readonly=True),
+                                self._rloc.getArray())
             vs.local_to_global(self._rloc, self._rv, add=True)
             out.axpy(1.0, self._rv)
         return out
@@ -625,11 +727,12 @@ class EPSolver:
             f.zeroEntries()
             return
         EVENTS["EPIFunction"].begin()
-        ua = u.getArray(readonly=True).reshape(-1, 3)
-        da = udot.getArray(readonly=True).reshape(-1, 3)
+        ns = self.nstates
+        ua = u.getArray(readonly=True).reshape(-1, ns)
+        da = udot.getArray(readonly=True).reshape(-1, ns)
         self._v.getArray()[:] = ua[:, 0]
         self._diffusion(self._v, self._kv)
-        fa = f.getArray().reshape(-1, 3)
+        fa = f.getArray().reshape(-1, ns)
         fa[:, 1:] = da[:, 1:]
         if self.mass_mode == "consistent":
             # vdot is exactly zero at the explicit first stage and at Newton's first iterate
@@ -658,7 +761,7 @@ class EPSolver:
     def _assemble_jacobian(self, u, shift, mat):
         k = self.form.constants
         k[monodomain.SHIFT] = shift
-        self._v.getArray()[:] = u.getArray(readonly=True).reshape(-1, 3)[:, 0]
+        self._v.getArray()[:] = u.getArray(readonly=True).reshape(-1, self.nstates)[:, 0]
         if self.mass_mode == "consistent" and self.jacobian_assembly == "compiled":
             self._assemble_jv_compiled(shift)
         elif self.mass_mode == "consistent":
@@ -666,30 +769,23 @@ class EPSolver:
             self.form.assemble_jacobian(self._v, self.jv)
         else:
             k[monodomain.MASS] = 0.0
-            rows = self._local_v_rows
             self.form.assemble_jacobian(self._v, self.jv, diagonal=(
-                rows, shift * self.lumped_mass.getArray(readonly=True)))
+                self._local_v_rows, shift * self.lumped_mass.getArray(readonly=True)))
             self.jv.diagonalScale(L=self.inv_lumped_mass)
         self._expand(shift, mat)
         self._jacobian_dt = 1.0 / shift
 
-    # -- the compiled Jacobian: shift M + K0 + the v-dependent part, straight into the CSR ---
+    # -- compiled assembly: element matrices straight into the CSR values ----------------------
     def _blocks(self, mat):
         ad, ao, garray = aij_blocks(mat)
         return ad, ao, np.array(garray)
 
-    def _setup_compiled_jacobian(self):
-        """Positions of every element entry in the CSR blocks of J_v (which M, K0 and J_v
-        share: J_v and K0 are duplicates of M's pattern) and the cells with ghost rows."""
-        jv = self.jv
-        ad, ao, garray = self._blocks(jv)
-        for other in (self.mass, self.stiffness):
-            oad, oao, og = self._blocks(other)
-            with CSRArrays(ad) as (i1, j1, _), CSRArrays(oad) as (i2, j2, _):
-                assert np.array_equal(i1, i2) and np.array_equal(j1, j2), "patterns differ"
-            assert np.array_equal(garray, og), "patterns differ"
-        lg = np.asarray(jv.getLGMap()[0].getIndices(), dtype=np.int64)
-        rstart, rend = jv.getOwnershipRange()
+    def _setup_insertion(self, mat):
+        """Positions of every element entry in the CSR blocks of the v pattern (which M, K0
+        and J_v share: copies of the first matrix's pattern) and the cells with ghost rows."""
+        ad, ao, garray = self._blocks(mat)
+        lg = np.asarray(mat.getLGMap()[0].getIndices(), dtype=np.int64)
+        rstart, rend = mat.getOwnershipRange()
         owned = (lg >= rstart) & (lg < rend)
         rowl = np.where(owned, lg - rstart, -1)
         cold = np.where(owned, lg - rstart, -1)
@@ -709,30 +805,49 @@ class EPSolver:
             else:
                 pos = _cell_positions(self.vspace.cell_dofs, rowl, cold, colo, iad, jad,
                                       empty, empty)
-        assert not (pos == _MISSING).any(), "an element entry is missing from the J_v pattern"
+        assert not (pos == _MISSING).any(), "an element entry is missing from the v pattern"
         self._pos = pos
-        self._ghost_cells = np.flatnonzero((pos == -1).any(axis=(1, 2)))
+        self._ghost_cells = np.flatnonzero((pos == -1).any(axis=1))
         self._ghost_vals = np.zeros((len(self._ghost_cells), 8, 8))
-        self._refresh_base()
+        self._pattern = (ad, ao, garray)
+        if self.mass is not None:
+            self._check_pattern(self.mass)
+
+    def _check_pattern(self, other):
+        ad, ao, garray = self._pattern
+        oad, oao, og = self._blocks(other)
+        for mine, theirs in ((ad, oad), (ao, oao)):
+            if mine is None or theirs is None:
+                assert mine is None and theirs is None, "patterns differ"
+                continue
+            with CSRArrays(mine) as (i1, j1, _), CSRArrays(theirs) as (i2, j2, _):
+                assert np.array_equal(i1, i2) and np.array_equal(j1, j2), "patterns differ"
+        assert np.array_equal(garray, og), "patterns differ"
+
+    def _add_ghost_rows(self, mat):
+        """The element rows owned by other ranks (ghost_vals) through MatSetValuesLocal."""
+        dofs = self.vspace.cell_dofs
+        for g, c in enumerate(self._ghost_cells):
+            idx = dofs[c]
+            mat.setValuesLocal(idx, idx, self._ghost_vals[g], addv=PETSc.InsertMode.ADD_VALUES)
 
     def _refresh_base(self):
-        """Copies of the CSR values of M and K0 (after K0 changed)."""
+        """Copies of the CSR values of M and K0 (after K0 changed), for J_v."""
         base = []
         for m in (self.mass, self.stiffness):
-            ad, ao, _ = self._blocks(m)
             vals = []
-            for blk in (ad, ao):
-                if blk is None:
-                    vals.append(np.zeros(0))
-                else:
-                    with CSRArrays(blk) as (_, _, a):
-                        vals.append(a.copy())
+            if m is not None:
+                ad, ao, _ = self._blocks(m)
+                for blk in (ad, ao):
+                    if blk is None:
+                        vals.append(np.zeros(0))
+                    else:
+                        with CSRArrays(blk) as (_, _, a):
+                            vals.append(a.copy())
             base.append(vals)
         self._base = base
 
     def _assemble_jv_compiled(self, shift):
-        if getattr(self, "_pos", None) is None:
-            self._setup_compiled_jacobian()
         jv = self.jv
         ad, ao, _ = self._blocks(jv)
         (m_ad, m_ao), (k_ad, k_ao) = self._base
@@ -749,74 +864,65 @@ class EPSolver:
                     self._nonlinear_into(a, b)
             else:
                 self._nonlinear_into(a, np.zeros(0))
-        if len(self._ghost_cells):
-            dofs = vs.cell_dofs
-            for g, c in enumerate(self._ghost_cells):
-                idx = dofs[c]
-                jv.setValuesLocal(idx, idx, self._ghost_vals[g],
-                                  addv=PETSc.InsertMode.ADD_VALUES)
+        if self.nonlinear:
+            self._add_ghost_rows(jv)
         jv.assemble()
 
     def _nonlinear_into(self, a, b):
         if not self.nonlinear:
             return
-        _nonlinear_jacobian(self.vspace.cell_dofs, self._tab, self._ptens,
-                            self.constants[I_D1], self.constants[I_D2],
+        _nonlinear_jacobian(self.vspace.cell_dofs, self._tab, self._ptens, self.constants,
                             self._vloc.getArray(readonly=True), self._pos, a, b,
-                            self._ghost_cells, self._ghost_vals)
+                            self._ghost_vals)
 
     def _expand(self, shift, mat):
-        """The (v, n, xi) Jacobian from J_v: its v rows are J_v's rows (columns times 3, in
-        the same order), n and xi rows hold shift on the diagonal."""
-        if getattr(self, "_expand_map", None) is None:
+        """The Jacobian over the states from J_v: its v rows are J_v's rows (columns times
+        nstates, in the same order), the other rows hold shift on the diagonal."""
+        if self._expand_map is None:
             self._setup_expand(mat)
         vpos, dpos = self._expand_map
         ad, ao, _ = self._blocks(self.jv)
-        ad3, ao3, _ = self._blocks(mat)
-        with CSRArrays(ad) as (_, _, a), CSRArrays(ad3) as (_, _, a3):
-            a3[vpos] = a
-            a3[dpos] = shift
+        adn, aon, _ = self._blocks(mat)
+        with CSRArrays(ad) as (_, _, a), CSRArrays(adn) as (_, _, an):
+            an[vpos] = a
+            an[dpos] = shift
         if ao is not None:
-            with CSRArrays(ao) as (_, _, b), CSRArrays(ao3) as (_, _, b3):
-                b3[:] = b
+            with CSRArrays(ao) as (_, _, b), CSRArrays(aon) as (_, _, bn):
+                bn[:] = b
         mat.assemble()
 
     def _setup_expand(self, mat):
+        ns = self.nstates
         ad, ao, garray = self._blocks(self.jv)
-        ad3, ao3, garray3 = self._blocks(mat)
-        assert np.array_equal(garray3, 3 * garray), "unexpected (v, n, xi) column map"
-        with CSRArrays(ad) as (ia, ja, _), CSRArrays(ad3) as (ia3, ja3, _):
+        adn, aon, garrayn = self._blocks(mat)
+        assert np.array_equal(garrayn, ns * garray), "unexpected state column map"
+        with CSRArrays(ad) as (ia, ja, _), CSRArrays(adn) as (ian, jan, _):
             n = len(ia) - 1
             lens = np.diff(ia)
-            assert np.array_equal(np.diff(ia3)[0::3], lens)
-            assert np.all(np.diff(ia3)[1::3] == 1) and np.all(np.diff(ia3)[2::3] == 1)
-            start3 = np.asarray(ia3[0:-1:3], dtype=np.int64)
-            vpos = np.repeat(start3, lens) + (np.arange(ia[-1]) - np.repeat(ia[:-1], lens))
-            assert np.array_equal(ja3[vpos], 3 * np.asarray(ja))
-            dpos = np.concatenate([np.asarray(ia3[1::3][:n]), np.asarray(ia3[2::3][:n])])
+            assert np.array_equal(np.diff(ian)[0::ns], lens)
+            startn = np.asarray(ian[0:-1:ns], dtype=np.int64)
+            vpos = np.repeat(startn, lens) + (np.arange(ia[-1]) - np.repeat(ia[:-1], lens))
+            assert np.array_equal(jan[vpos], ns * np.asarray(ja))
+            dpos = []
+            for s in range(1, ns):
+                assert np.all(np.diff(ian)[s::ns] == 1)
+                dpos.append(np.asarray(ian[s::ns][:n]))
+            dpos = np.concatenate(dpos) if dpos else np.zeros(0, dtype=np.int64)
         if ao is not None:
-            with CSRArrays(ao) as (io, jo, _), CSRArrays(ao3) as (io3, jo3, _):
-                assert np.array_equal(np.asarray(io3)[0::3], np.asarray(io)) and \
-                    np.array_equal(jo3, jo), "unexpected (v, n, xi) off-diagonal block"
+            with CSRArrays(ao) as (io, jo, _), CSRArrays(aon) as (ion, jon, _):
+                assert np.array_equal(np.asarray(ion)[0::ns], np.asarray(io)) and \
+                    np.array_equal(jon, jo), "unexpected state off-diagonal block"
         self._expand_map = (vpos, dpos)
-
-    @property
-    def _local_v_rows(self):
-        """Local dof indices (scalar space) of the owned vertices, in global order."""
-        if getattr(self, "_vrows", None) is None:
-            self._vrows = range_offsets(self.vspace.section, self.mesh.vstart,
-                                        self.mesh.vend).astype(np.int64)[self.owned_vertices]
-        return self._vrows
 
     def _rhs(self, ts, t, u, g):
         if self._zero_weight_call(ts, t, False):
             g.zeroEntries()
             return
         EVENTS["EPReaction"].begin()
-        state = u.getArray(readonly=True).reshape(-1, 3)
-        out = g.getArray().reshape(-1, 3)
+        state = u.getArray(readonly=True).reshape(-1, self.nstates)
+        out = g.getArray().reshape(-1, self.nstates)
         if self.reactions:
-            _nodal_reactions(state, self._rates, self.karma, self.activation, out)
+            self.model.rhs(state, self._rates, self.cell_constants, out)
         else:
             out[...] = 0.0
         for pulse, mask in zip(self.pulses, self.pulse_masks):
@@ -892,29 +998,30 @@ class EPSolver:
         else:
             bad = self.mesh.comm.allreduce(0)
         if bad:
-            raise SolverDivergedError(f"{self.prefix}ts: NaN or Inf in (v, n, xi) after step "
+            raise SolverDivergedError(f"{self.prefix}ts: NaN or Inf in the state after step "
                                       f"{ts.getStepNumber()}, t = {ts.getTime():.6g} ms")
         if self._observe is not None and self._observe(self, ts.getTime()):
             ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
 
     # -- fields -----------------------------------------------------------------------------
-    def set_state(self, v=None, n=None, xi=None):
-        """Set (v, n, xi) from arrays over the local vertices (ghost values are ignored)."""
-        arr = self.state.getArray().reshape(-1, 3)
-        for k, vals in enumerate((v, n, xi)):
+    def set_state(self, v=None, n=None, xi=None, *more):
+        """Set the states (v, n, xi, ... in the model's order) from arrays over the local
+        vertices (ghost values are ignored); None leaves a state as it is."""
+        arr = self.state.getArray().reshape(-1, self.nstates)
+        for k, vals in enumerate((v, n, xi, *more)[:self.nstates]):
             if vals is not None:
                 vals = np.broadcast_to(np.asarray(vals, dtype=float), (self.mesh.num_vertices,))
                 arr[:, k] = vals[self.owned_vertices]
 
     def owned_state(self):
-        """(n_owned_vertices x 3) view of (v, n, xi) at the owned vertices."""
-        return self.state.getArray(readonly=True).reshape(-1, 3)
+        """(n_owned_vertices x nstates) view of the states at the owned vertices."""
+        return self.state.getArray(readonly=True).reshape(-1, self.nstates)
 
     def local_fields(self):
-        """(nverts x 3) array of (v, n, xi) at all local vertices, ghosts included."""
+        """(nverts x nstates) array of the states at all local vertices, ghosts included."""
         loc = self.space.global_to_local(self.state)
         arr = loc.getArray(readonly=True)
-        out = arr[self._vertex_base[:, None] + np.arange(3)[None, :]].copy()
+        out = arr[self._vertex_base[:, None] + np.arange(self.nstates)[None, :]].copy()
         loc.destroy()
         return out
 
