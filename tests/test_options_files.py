@@ -15,20 +15,14 @@ import numpy as np
 import pytest
 from helpers import ROOT, run_plexem, summary
 
-# Being reworked: the ring MMS meshes and the paper-amplitude run.
-MMS_REWORK = ("run/mms_ring.opts and run/mms_ring_paper.opts are being reworked together "
-              "with the ring meshes")
-
 
 @dataclass
 class Case:
     name: str
-    files: tuple  # the options files this case runs (their names in run/), the first on the
-    #               command line and any later ones after it
-    shorten: tuple = ()  # options that make it cheaper than as shipped
+    files: tuple  # the options files of the case (names in run/), given in this order
+    shorten: tuple = ()  # options that make it cheaper than as shipped (said per case)
     ranks: int = 1
     complete: bool = True  # the ring MMS: whether every level converges
-    xfail: str = ""
 
     def args(self):
         out = []
@@ -37,32 +31,39 @@ class Case:
         return out + list(self.shorten)
 
 
+# The cantilever on 10x1x1 and 20x2x2 cells instead of 20x2x2 to 80x8x8.
 COARSE_BEAM = ("-mesh_box_faces", "10,1,1", "-beam_refinements", "2")
 CASES = [
-    # The coarse cantilever (the shipped mesh is the benchmark's resolution).
     Case("beam", ("beam.opts",), COARSE_BEAM),
     Case("beam_mech_direct", ("beam.opts", "mech_direct.opts"), COARSE_BEAM),
-    # The fieldsplit + GAMG mechanics, whose sub-solvers read their options at set-up.
+    # The fieldsplit + GAMG mechanics, whose sub-solvers read their options at set-up; one
+    # level of 10x1x1 cells.
     Case("beam_mech", ("beam.opts", "mech.opts"),
          ("-mesh_box_faces", "10,1,1", "-beam_refinements", "1"), ranks=2),
     Case("beam_mech_lagged_lu", ("beam.opts", "mech_lagged_lu.opts"), COARSE_BEAM),
     # LDL^T needs a symmetric Jacobian: the ring MMS has no follower pressure (the
-    # cantilever has); neo-Hookean and 2 levels make it cheap.
+    # cantilever has); neo-Hookean and 2 levels instead of 4 make it cheap.
     Case("mms_ring_cholesky", ("mms_ring.opts", "mech_cholesky.opts"),
-         ("-mech_material", "neo_hookean", "-mms_refinements", "2"), xfail=MMS_REWORK),
-    Case("mms_ring", ("mms_ring.opts",), ("-mms_refinements", "2"), xfail=MMS_REWORK),
-    # The paper's amplitude: a level fails to converge, the run records it and ends well.
-    Case("mms_ring_paper", ("mms_ring_paper.opts",), complete=False, xfail=MMS_REWORK),
-    # A 2 cm strip with the probes near its middle.
+         ("-mech_material", "neo_hookean", "-mms_refinements", "2")),
+    # 2 levels instead of 4.
+    Case("mms_ring", ("mms_ring.opts",), ("-mms_refinements", "2")),
+    # The paper's amplitude: a level fails to converge, the run records it and ends with
+    # status 0.  Shortened: 2 levels, and no step cuts (the first failed load step fails its
+    # level at once instead of after minutes of halved steps).
+    Case("mms_ring_paper", ("mms_ring_paper.opts",),
+         ("-mms_refinements", "2", "-mech_max_step_cuts", "0"), complete=False),
+    # A 2 cm strip instead of 10, the probes near its middle.
     Case("cv_strip", ("cv_strip.opts",), ("-cv_length", "2", "-cv_points", "0.9,1.1")),
-    # The paper's EP solver: fieldsplit + GAMG, set up at the first Newton iteration.
+    # The paper's EP solver: fieldsplit + GAMG, set up at the first Newton iteration; the
+    # 2 cm strip.
     Case("cv_strip_ep_paper", ("cv_strip.opts", "ep_paper.opts"),
          ("-cv_length", "2", "-cv_points", "0.9,1.1"), ranks=2),
-    # A coarser ventricle (the paper's geometry).
+    # The paper's ventricle with cells twice as large (h = 0.42 instead of 0.21).
     Case("lv_fibres", ("lv_fibres.opts",), ("-mesh_size", "0.42"), ranks=2),
     # 3 ms instead of 30 (the stimulated nodes activate) on a coarser slab.
     Case("monodomain", ("monodomain.opts",),
          ("-t_end", "3", "-mesh_box_faces", "16,16,2")),
+    # 3 levels instead of 4.
     Case("poisson_mms", ("poisson_mms.opts",), ("-poisson_refinements", "3")),
     Case("poisson_ring", ("poisson_ring.opts",)),
     Case("single_cell", ("single_cell.opts",)),
@@ -72,7 +73,7 @@ CASES = [
 # Per experiment, the summary.json entries that must be finite numbers at the end.
 FIGURES = {
     "beam": ("tip_position",),
-    "mms_ring": ("error_pi_l2", "error_p_l2", "error_u_h1"),
+    "mms_ring": ("exact_ellipticity.min_margin",),
     "cv_strip": ("conduction_velocity",),
     "lv_fibres": ("helix_angle_deg",),
     "monodomain": ("activation_time.min", "activation_time.max", "newton_per_step"),
@@ -108,8 +109,7 @@ def _experiment(path, name=None):
 
 
 def _param(case):
-    marks = [pytest.mark.xfail(strict=True, reason=case.xfail)] if case.xfail else []
-    return pytest.param(case, id=f"{case.name}-np{case.ranks}", marks=marks)
+    return pytest.param(case, id=f"{case.name}-np{case.ranks}")
 
 
 def test_every_options_file_has_a_case():
@@ -134,7 +134,11 @@ def test_options_file_runs_to_the_end(tmp_path, case):
     assert s["ranks"] == case.ranks
     if s["experiment"] == "mms_ring":
         assert s["complete"] is case.complete, s
-        assert len(s["h"]) >= (2 if case.complete else 1), s
+        if case.complete:
+            assert len(s["h"]) >= 2 and s["failed_level"] is None, s
+            assert np.all(np.isfinite([s["rate_pi_l2"], s["rate_p_l2"], s["rate_u_h1"]])), s
+        else:  # the levels before the failed one are kept
+            assert len(s["h"]) == s["failed_level"]["level"], s
     for key in FIGURES[s["experiment"]]:  # the experiment's own figures are numbers
         value = s
         for part in key.split("."):
