@@ -9,22 +9,24 @@ selectable.  Diffusivities here are in cm^2/ms (the paper's table is in cm^2/s: 
 The law is written once, in pieces, for every solver that integrates it:
 
     D(v, F) = D(0, F) + s(v) N(F),     dD/dv = s'(v) N(F),
-    D(0, F) = D0/2 N(F) + D0/2 J F^-1 (f (x) f) F^-T       (rest_tensor)
     N(F)    = J C^-1 = J F^-1 F^-T                          (pulled_back_identity)
+    D(0, F) = D0/2 N(F) + D0/2 J c f0 (x) f0                (rest_tensor; c: fibre_scale)
     s(v)    = D1 v + D2 v^2,   s'(v) = D1 + 2 D2 v          (self_diffusion, ..._slope)
+F is passed as its 9 entries, row-major; symmetric tensors come back as 6-tuples
+(xx, yy, zz, xy, xz, yz), which numba keeps in registers.
 
 ``diffusion_tensor`` (the generic pointwise kernels of plexem.physics.monodomain) composes
 them.  The EP solver's fast path (plexem.solvers.ep) relies on this split: it assembles
-K0 = K(D(0, F)) as a matrix from ``rest_tensor``, precomputes ``pulled_back_identity`` at
-every Gauss point (for any F, per cell or per point), and evaluates only the scalar s(v)
-and s'(v) in its residual and Jacobian loops.  Whoever changes the law must keep it of
-this form: the v-dependence a scalar function s(v) with s(0) = 0 times a tensor N(F) that
-does not depend on v, and D(0, F) free of v.  Changing s, N or D(0, F) here changes both
-paths; a law not of this form needs a new fast path (tests/test_ep.py compares the two).
+K0 = K(D(0, F)) as a matrix from ``rest_tensor``, keeps N(F) from ``rest_tensor`` at every
+Gauss point (for any F, per cell or per point), and evaluates only the scalar s(v) and
+s'(v) in its residual and Jacobian loops.  Whoever changes the law must keep it of this
+form: the v-dependence a scalar function s(v) with s(0) = 0 times a tensor N(F) that does
+not depend on v, and D(0, F) free of v, both symmetric.  Changing s, N or D(0, F) here
+changes both paths; a law not of this form needs a new fast path (tests/test_ep.py compares
+the two).
 """
 
 import numba
-import numpy as np
 
 from plexem.physics.parameters import ParameterSet
 
@@ -52,46 +54,38 @@ def is_nonlinear(k):
 
 
 @numba.njit(inline="always")
-def pullback(F, Finv):
-    """Finv = F^-1; returns J = det F."""
-    a = F
-    d = (a[0, 0] * (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1])
-         - a[0, 1] * (a[1, 0] * a[2, 2] - a[1, 2] * a[2, 0])
-         + a[0, 2] * (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]))
-    r = 1.0 / d
-    Finv[0, 0] = (a[1, 1] * a[2, 2] - a[1, 2] * a[2, 1]) * r
-    Finv[0, 1] = (a[0, 2] * a[2, 1] - a[0, 1] * a[2, 2]) * r
-    Finv[0, 2] = (a[0, 1] * a[1, 2] - a[0, 2] * a[1, 1]) * r
-    Finv[1, 0] = (a[1, 2] * a[2, 0] - a[1, 0] * a[2, 2]) * r
-    Finv[1, 1] = (a[0, 0] * a[2, 2] - a[0, 2] * a[2, 0]) * r
-    Finv[1, 2] = (a[0, 2] * a[1, 0] - a[0, 0] * a[1, 2]) * r
-    Finv[2, 0] = (a[1, 0] * a[2, 1] - a[1, 1] * a[2, 0]) * r
-    Finv[2, 1] = (a[0, 1] * a[2, 0] - a[0, 0] * a[2, 1]) * r
-    Finv[2, 2] = (a[0, 0] * a[1, 1] - a[0, 1] * a[1, 0]) * r
-    return d
-
-
-@numba.njit(inline="always")
-def pulled_back_identity(F, Finv, N):
-    """N = N(F) = J C^-1 = J F^-1 F^-T (3 x 3), the tensor that s(v) multiplies; Finv is
-    scratch (F^-1 on return).  Returns J."""
-    J = pullback(F, Finv)
-    for i in range(3):
-        for j in range(3):
-            N[i, j] = J * (Finv[i, 0] * Finv[j, 0] + Finv[i, 1] * Finv[j, 1]
-                           + Finv[i, 2] * Finv[j, 2])
-    return J
+def pulled_back_identity(F):
+    """(N, J): N(F) = J C^-1 = J F^-1 F^-T as a 6-tuple and J = det F, for F given as its
+    9 entries, row-major.  With the cofactor matrix A (F^-1 = A^T / J), N = A A^T / J."""
+    f00, f01, f02, f10, f11, f12, f20, f21, f22 = (F[0], F[1], F[2], F[3], F[4], F[5],
+                                                   F[6], F[7], F[8])
+    a00 = f11 * f22 - f12 * f21  # rows of A: the cofactors of F's rows
+    a01 = f12 * f20 - f10 * f22
+    a02 = f10 * f21 - f11 * f20
+    a10 = f02 * f21 - f01 * f22
+    a11 = f00 * f22 - f02 * f20
+    a12 = f01 * f20 - f00 * f21
+    a20 = f01 * f12 - f02 * f11
+    a21 = f02 * f10 - f00 * f12
+    a22 = f00 * f11 - f01 * f10
+    J = f00 * a00 + f01 * a01 + f02 * a02
+    r = 1.0 / J
+    # (F^-1 F^-T)_ij = (A^T A)_ij / J^2: columns of A
+    return ((a00 * a00 + a10 * a10 + a20 * a20) * r, (a01 * a01 + a11 * a11 + a21 * a21) * r,
+            (a02 * a02 + a12 * a12 + a22 * a22) * r, (a00 * a01 + a10 * a11 + a20 * a21) * r,
+            (a00 * a02 + a10 * a12 + a20 * a22) * r,
+            (a01 * a02 + a11 * a12 + a21 * a22) * r), J
 
 
 @numba.njit(inline="always")
 def fibre_scale(F, f0, k):
     """J F^-1 (f (x) f) F^-T = J c f0 (x) f0: c = 1 for f = F f0, c = 1 / |F f0|^2 for the
-    normalised variant (F^-1 f is f0 or f0 / |F f0|)."""
+    normalised variant (F^-1 f is f0 or f0 / |F f0|).  F: 9 entries, row-major."""
     if k[I_NORMALISED] == 0.0:
         return 1.0
     s = 0.0
     for i in range(3):
-        fi = F[i, 0] * f0[0] + F[i, 1] * f0[1] + F[i, 2] * f0[2]
+        fi = F[3 * i] * f0[0] + F[3 * i + 1] * f0[1] + F[3 * i + 2] * f0[2]
         s += fi * fi
     return 1.0 / s
 
@@ -109,28 +103,31 @@ def self_diffusion_slope(v, k):
 
 
 @numba.njit(inline="always")
-def rest_tensor(F, f0, k, Finv, N, D):
-    """D = D(0, F) = D0/2 N(F) + D0/2 J c f0 (x) f0 (fibre_scale); also fills N = N(F)
-    (Finv is scratch).  Returns J."""
-    J = pulled_back_identity(F, Finv, N)
+def rest_tensor(F, f0, k):
+    """(D, N, J): D = D(0, F) = D0/2 N(F) + D0/2 J c f0 (x) f0 (fibre_scale) and N = N(F),
+    6-tuples, and J, for F (9 entries, row-major) and the unit reference fibre f0."""
+    N, J = pulled_back_identity(F)
     half = k[I_D0] / 2.0
-    fib = half * J * fibre_scale(F, f0, k)
-    for i in range(3):
-        for j in range(3):
-            D[i, j] = half * N[i, j] + fib * f0[i] * f0[j]
-    return J
+    b = half * J * fibre_scale(F, f0, k)
+    x, y, z = f0[0], f0[1], f0[2]
+    D = (half * N[0] + b * x * x, half * N[1] + b * y * y, half * N[2] + b * z * z,
+         half * N[3] + b * x * y, half * N[4] + b * x * z, half * N[5] + b * y * z)
+    return D, N, J
+
+
+# The 6-tuple index of entry (i, j) of a symmetric tensor.
+SYM = ((0, 3, 4), (3, 1, 5), (4, 5, 2))
 
 
 @numba.njit(cache=True)
 def diffusion_tensor(v, F, f0, k, D, dD):
-    """D = D(v, F) and dD = dD/dv (3 x 3 each) for fibre direction f0 (unit, reference):
-    D(0, F) + s(v) N(F) and s'(v) N(F)."""
-    Finv = np.empty((3, 3))
-    N = np.empty((3, 3))
-    rest_tensor(F, f0, k, Finv, N, D)
+    """D = D(v, F) and dD = dD/dv (3 x 3 arrays each) for F (3 x 3) and fibre direction f0
+    (unit, reference): D(0, F) + s(v) N(F) and s'(v) N(F)."""
+    D0, N, _ = rest_tensor(F.reshape(9), f0, k)
     s = self_diffusion(v, k)
     ds = self_diffusion_slope(v, k)
     for i in range(3):
         for j in range(3):
-            D[i, j] += s * N[i, j]
-            dD[i, j] = ds * N[i, j]
+            m = SYM[i][j]
+            D[i, j] = D0[m] + s * N[m]
+            dD[i, j] = ds * N[m]

@@ -115,14 +115,25 @@ def _fibres_at_points(phi, cell_vertices, nodal, out):
 
 
 @numba.njit(inline="always")
-def _congruence(g, A, w, T, out):
-    """out = w g A g^T (A symmetric) as (xx, yy, zz, xy, xz, yz); g = invJ at the point,
-    with physical gradients g^T times the reference ones; T: 3 x 3 scratch."""
-    for i in range(3):
-        for j in range(3):
-            T[i, j] = g[i, 0] * A[0, j] + g[i, 1] * A[1, j] + g[i, 2] * A[2, j]
-    for k, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))):
-        out[k] = w * (T[i, 0] * g[j, 0] + T[i, 1] * g[j, 1] + T[i, 2] * g[j, 2])
+def _congruence(g, A, w):
+    """w g A g^T for a symmetric A, both as 6-tuples (xx, yy, zz, xy, xz, yz); g = invJ at
+    the point (physical gradients are g^T times the reference ones)."""
+    xx, yy, zz, xy, xz, yz = A
+    t00 = g[0, 0] * xx + g[0, 1] * xy + g[0, 2] * xz  # T = g A
+    t01 = g[0, 0] * xy + g[0, 1] * yy + g[0, 2] * yz
+    t02 = g[0, 0] * xz + g[0, 1] * yz + g[0, 2] * zz
+    t10 = g[1, 0] * xx + g[1, 1] * xy + g[1, 2] * xz
+    t11 = g[1, 0] * xy + g[1, 1] * yy + g[1, 2] * yz
+    t12 = g[1, 0] * xz + g[1, 1] * yz + g[1, 2] * zz
+    t20 = g[2, 0] * xx + g[2, 1] * xy + g[2, 2] * xz
+    t21 = g[2, 0] * xy + g[2, 1] * yy + g[2, 2] * yz
+    t22 = g[2, 0] * xz + g[2, 1] * yz + g[2, 2] * zz
+    return (w * (t00 * g[0, 0] + t01 * g[0, 1] + t02 * g[0, 2]),
+            w * (t10 * g[1, 0] + t11 * g[1, 1] + t12 * g[1, 2]),
+            w * (t20 * g[2, 0] + t21 * g[2, 1] + t22 * g[2, 2]),
+            w * (t00 * g[1, 0] + t01 * g[1, 1] + t02 * g[1, 2]),
+            w * (t00 * g[2, 0] + t01 * g[2, 1] + t02 * g[2, 2]),
+            w * (t10 * g[2, 0] + t11 * g[2, 1] + t12 * g[2, 2]))
 
 
 @numba.njit(inline="always")
@@ -149,7 +160,7 @@ def _scatter(c, ke, pos, ad, ao, ghost_vals, gk):
     return gk + 1
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, fastmath=True)
 def _deformation_operators(cell_dofs, tab, invj, wdet, F, fibre, k, ptens, pos, ad, ao,
                            ghost_vals):
     """From F at the Gauss points: adds K0 = int D(0, F) grad phi_j . grad phi_i
@@ -164,13 +175,6 @@ def _deformation_operators(cell_dofs, tab, invj, wdet, F, fibre, k, ptens, pos, 
     point_f = F.shape[1] > 1
     point_fib = fibre.shape[1] > 1
     want = ptens.shape[0] > 0
-    Fm = np.empty((3, 3))
-    Fi = np.empty((3, 3))
-    N = np.empty((3, 3))
-    D = np.empty((3, 3))
-    T = np.empty((3, 3))
-    f0 = np.empty(3)
-    p = np.empty(6)
     ke = np.empty((8, 8))
     pg = np.empty((8, 3))
     gk = 0
@@ -179,26 +183,19 @@ def _deformation_operators(cell_dofs, tab, invj, wdet, F, fibre, k, ptens, pos, 
             for j in range(8):
                 ke[i, j] = 0.0
         for q in range(nq):
-            qf = q if point_f else 0
-            for i in range(3):
-                for j in range(3):
-                    Fm[i, j] = F[c, qf, 3 * i + j]
-            qa = q if point_fib else 0
-            for i in range(3):
-                f0[i] = fibre[c, qa, i]
-            rest_tensor(Fm, f0, k, Fi, N, D)
+            D, N, _ = rest_tensor(F[c, q if point_f else 0], fibre[c, q if point_fib else 0], k)
             g = invj[c, q]
             w = wdet[c, q]
             if want:
-                _congruence(g, N, w, T, p)
+                pn = _congruence(g, N, w)
                 for s in range(6):
-                    ptens[c, q, s] = p[s]
-            _congruence(g, D, w, T, p)
+                    ptens[c, q, s] = pn[s]
+            p0, p1, p2, p3, p4, p5 = _congruence(g, D, w)
             t = tab[q]
             for j in range(8):
-                pg[j, 0] = p[0] * t[1, j] + p[3] * t[2, j] + p[4] * t[3, j]
-                pg[j, 1] = p[3] * t[1, j] + p[1] * t[2, j] + p[5] * t[3, j]
-                pg[j, 2] = p[4] * t[1, j] + p[5] * t[2, j] + p[2] * t[3, j]
+                pg[j, 0] = p0 * t[1, j] + p3 * t[2, j] + p4 * t[3, j]
+                pg[j, 1] = p3 * t[1, j] + p1 * t[2, j] + p5 * t[3, j]
+                pg[j, 2] = p4 * t[1, j] + p5 * t[2, j] + p2 * t[3, j]
             for i in range(8):
                 b0, b1, b2 = t[1, i], t[2, i], t[3, i]
                 for j in range(8):
