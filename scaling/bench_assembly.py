@@ -12,9 +12,9 @@ jobs share the cores (``others_cpu_share`` and the load average are recorded).
 
 ``insertion`` compares insertion strategies, all producing the same matrix (``max_rel_diff``
 of A x against the production matrix).  plexem's own loops are used where they exist; the
-batched strategies need element matrices in an array, computed by the loops below (appended
-to plexem.fem.loops.TEMPLATE and specialised by plexem.fem.codegen, so they share its
-helpers and kernel import):
+batched strategies need element matrices in an array, computed by the loops of the template
+scaling/assembly_alternatives.py (specialised by plexem.fem.codegen with the same kernel,
+so they evaluate the points as plexem's loops do):
 
 - ``production``: ``Form.assemble_jacobian`` as above (``path``: "csr" when plexem adds the
   owned rows straight into the AIJ values, "matsetvalueslocal" otherwise);
@@ -62,6 +62,7 @@ from plexem.petsc import init
 PETSc = init(sys.argv)
 SOURCE_DIGEST = plexem.source_digest()  # the plexem sources this run imported
 
+import assembly_alternatives  # noqa: E402
 import numba  # noqa: E402
 from machine import CPUWindow  # noqa: E402
 from mpi4py import MPI  # noqa: E402
@@ -80,114 +81,13 @@ try:  # plexem's direct-CSR re-assembly (to report which path Form.assemble_jaco
 except ImportError:
     _CSRMaps = None
 
-# FEniCS (legacy) on a 64^3 hex box, one core, re-assembly into an existing matrix (issue).
+# FEniCS (legacy) on a 64^3 hex box, one core, re-assembly into an existing matrix: the
+# reference figures of the benchmark.
 FENICS = {"scalar": {"cells_per_s": 1.6e5, "matmults_per_assembly": 270},
           "vector": {"cells_per_s": 6.1e4, "matmults_per_assembly": 45}}
 REQUIRED_FACTOR = 2.0
 CASES = {"scalar": 1, "vector": 3}
 ALTERNATIVES = ("compute", "zeros", "rcv", "numba", "coo", "baij", "specialised", "dmmatrix")
-
-# Loops appended to plexem.fem.loops.TEMPLATE, so they share its _point/_evaluate/_add_jacobian
-# (and the kernel import) with the production jacobian_cells.
-BENCH_TEMPLATE = r'''
-
-from numba import types as _types
-from plexem.petsc import IntType as _IntType
-
-_PINT = _types.int64 if _IntType.itemsize == 8 else _types.int32
-mat_set_values_blocked_local = _types.ExternalFunction(
-    "MatSetValuesBlockedLocal",
-    _types.int32(_types.voidptr, _PINT, _types.CPointer(_PINT), _PINT, _types.CPointer(_PINT),
-                 _types.CPointer(_types.float64), _types.int32))
-
-
-@numba.njit(cache=True, inline="always")
-def _scratch(ncomp, ndof, naux):
-    """Work arrays of one element: the same as jacobian_cells allocates."""
-    return (np.empty(ndof), np.empty((8, 3)), np.empty((8, 3)), np.empty((8, 3)), np.empty(3),
-            np.empty(ncomp), np.empty((ncomp, 3)), np.empty(naux), np.empty((naux, 3)),
-            np.zeros((ncomp, ncomp)), np.zeros((ncomp, ncomp, 3)), np.zeros((ncomp, ncomp, 3)),
-            np.zeros((ncomp, ncomp, 3, 3)))
-
-
-@numba.njit(cache=True, inline="always")
-def _element(c, ke, s, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-             invj, wdet, aux_n, aux_c, aux_q, consts):
-    """ke = element Jacobian of cell c: the body of jacobian_cells, without the insertion."""
-    ue, xc, gphi, tmp, x, u, gu, a, ga, g0, g1, g2, g3 = s
-    ndof = cell_dofs.shape[1]
-    cv = cell_vertices[c]
-    for i in range(ndof):
-        ue[i] = uloc[cell_dofs[c, i]]
-    ke[:, :] = 0.0
-    for b in range(8):
-        for i in range(3):
-            xc[b, i] = coords[cv[b], i]
-    for q in range(phi.shape[0]):
-        _point(xc, phi[q], gphi, dphi[q], invj[c, q], x)
-        _evaluate(c, q, ue, fam, off, stride, phi[q], gphi, aux_n, aux_c, aux_q, cv,
-                  u, gu, a, ga)
-        jacobian_kernel(u, gu, a, ga, x, consts, g0, g1, g2, g3)
-        _add_jacobian(ke, wdet[c, q], fam, off, stride, phi[q], gphi, g0, g1, g2, g3, tmp)
-
-
-@numba.njit(cache=True)
-def jacobian_compute_only(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi,
-                          dphi, invj, wdet, aux_n, aux_c, aux_q, consts):
-    """Element matrices of ``cells``, not inserted; returns a checksum of one data-dependent
-    entry per cell, so every entry has to be computed."""
-    ndof = cell_dofs.shape[1]
-    s = _scratch(fam.shape[0], ndof, aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2])
-    ke = np.empty((ndof, ndof))
-    total = 0.0
-    for ci in range(cells.shape[0]):
-        _element(cells[ci], ke, s, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                 phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts)
-        total += ke[ci % ndof, (7 * ci) % ndof]
-    return total
-
-
-@numba.njit(cache=True)
-def jacobian_batch(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-                   invj, wdet, aux_n, aux_c, aux_q, consts, out):
-    """out[k] = element matrix of cells[k]."""
-    ndof = cell_dofs.shape[1]
-    s = _scratch(fam.shape[0], ndof, aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2])
-    for ci in range(cells.shape[0]):
-        _element(cells[ci], out[ci], s, cell_dofs, cell_vertices, coords, uloc, fam, off,
-                 stride, phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts)
-
-
-@numba.njit(cache=True)
-def insert_batch(rows, ke, mat):
-    """MatSetValuesLocal(mat, rows[k], rows[k], ke[k], ADD_VALUES) for every k."""
-    ndof = rows.shape[1]
-    ierr = 0
-    for k in range(rows.shape[0]):
-        ierr |= mat_set_values_local(mat, ndof, rows[k].ctypes, ndof, rows[k].ctypes,
-                                     ke[k].ctypes, ADD_VALUES)
-    return ierr
-
-
-@numba.njit(cache=True)
-def jacobian_cells_blocked(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                           phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts, node_dofs, mat):
-    """jacobian_cells inserting 3x3 (ncomp x ncomp) node blocks: MatSetValuesBlockedLocal
-    with the local block (node) indices ``node_dofs[c]``."""
-    ndof = cell_dofs.shape[1]
-    nb = node_dofs.shape[1]
-    s = _scratch(fam.shape[0], ndof, aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2])
-    ke = np.empty((ndof, ndof))
-    ierr = 0
-    for ci in range(cells.shape[0]):
-        c = cells[ci]
-        _element(c, ke, s, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-                 invj, wdet, aux_n, aux_c, aux_q, consts)
-        rows = node_dofs[c]
-        ierr |= mat_set_values_blocked_local(mat, nb, rows.ctypes, nb, rows.ctypes, ke.ctypes,
-                                             ADD_VALUES)
-    return ierr
-'''
 
 
 @numba.njit(cache=True)
@@ -421,7 +321,7 @@ class Case:
         """
         cells = self.mesh.num_global_cells
         compute_tpl, batch, insert, blocked = specialise(
-            loops.TEMPLATE + BENCH_TEMPLATE, {"jacobian_kernel": laplace_jacobian},
+            assembly_alternatives, {"jacobian_kernel": laplace_jacobian},
             ["jacobian_compute_only", "jacobian_batch", "insert_batch", "jacobian_cells_blocked"])
         window = CPUWindow(self.comm)
         probe = Probe(self.mat)
@@ -785,7 +685,7 @@ def main():
         "available": False,
         "reason": "python3-dolfin is not installed; apt-get -s install python3-dolfin would "
                   "upgrade installed packages (curl, libcurl4, libcurl3-gnutls, libcurl3-nss), "
-                  "so it was not installed (numbers from the issue are used)"}
+                  "so it was not installed (the reference figures FENICS are used)"}
     if comm.rank == 0:
         os.makedirs(opts["output_dir"], exist_ok=True)
         path = os.path.join(opts["output_dir"], "bench.json")

@@ -17,6 +17,7 @@ from plexem.fem.taylor import taylor_test
 from plexem.mesh.build import create_box
 from plexem.physics import hyperelasticity as he
 from plexem.physics import materials
+from plexem.physics.templates import stress_kernels
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsError, MechanicsSolver
 from plexem.solvers.nonlinear import SolverDivergedError
 
@@ -26,7 +27,7 @@ TIGHT = {"mech_snes_linf_atol": "1e-10"}
 
 
 def _kernels(name):
-    return specialise(he.KERNEL_TEMPLATE, {"material_energy": materials.get(name).energy},
+    return specialise(stress_kernels, {"material_energy": materials.get(name).energy},
                       ["stress_residual", "stress_jacobian"])
 
 

@@ -56,6 +56,7 @@ from plexem.mesh.identity import mesh_identity
 from plexem.mesh.options import mesh_from_options
 from plexem.physics import hyperelasticity as he
 from plexem.physics import mechanics_mms as mms
+from plexem.physics.templates import mms_kernels
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
 from plexem.solvers.nonlinear import SolverDivergedError
 
@@ -106,7 +107,7 @@ def solve_level(mesh, material, amplitude=1.0):
     _label_key(mesh)
     bcs.append(BoundaryCondition("dirichlet", "key", value=exact))
     ms = MechanicsSolver(mesh, fibres, bcs, material=material)
-    kernels = dict(zip(ENTRIES, specialise(mms.KERNEL_TEMPLATE,
+    kernels = dict(zip(ENTRIES, specialise(mms_kernels,
                                            {"stress_kernel": ms.stress_residual}, ENTRIES)))
     consts = np.append(ms.constants, amplitude)
     load_form = Form(ms.space, kernels["load_residual"], None, constants=consts.copy(),

@@ -28,6 +28,7 @@ from plexem.fem.codegen import specialise
 from plexem.fem.geometry import cell_geometry, face_geometry
 from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
 from plexem.fem.space import ELEMENT_PATTERN_KEY, FRAMES_KEY
+from plexem.fem.templates import pointwise
 from plexem.petsc import CSRArrays, aij_blocks, init, nonzero_state
 
 PETSc = init()
@@ -112,10 +113,11 @@ class Form:
     def __init__(self, space, residual=None, jacobian=None, boundary=(), constants=(),
                  aux=None, quadrature_order=None, template=None):
         self.space = space
-        # ``template``: the source of the cell loops (plexem.fem.loops.TEMPLATE by default;
-        # plexem.fem.mixed.TEMPLATE for the condensed three-field mechanics).  Its entry
-        # points have the same names and arguments; only what the kernels mean differs.
-        template = template or loops.TEMPLATE
+        # ``template``: the template of the cell loops (a module or a codegen.Template:
+        # plexem.fem.templates.pointwise by default; plexem.fem.mixed's for the condensed
+        # mechanics).  Its entry points have the same names and arguments; only what the
+        # kernels mean differs.
+        template = template or pointwise
         self.geometry = geometry_of(space, quadrature_order)
         self.quadrature = self.geometry.quadrature
         self.constants = np.ascontiguousarray(constants, dtype=np.float64).reshape(-1)
@@ -137,12 +139,12 @@ class Form:
             self._face_constants.append(
                 np.ascontiguousarray(entry[3], dtype=np.float64).reshape(-1)
                 if len(entry) > 3 else self.constants)
-            r = specialise(loops.TEMPLATE, {"boundary_residual_kernel": fres},
+            r = specialise(pointwise, {"boundary_residual_kernel": fres},
                            ["residual_faces"])[0] if fres is not None else None
             j = None
             if fjac is not None:
                 j, self._jac_faces[len(self.boundary)] = specialise(
-                    loops.TEMPLATE, {"boundary_jacobian_kernel": fjac},
+                    pointwise, {"boundary_jacobian_kernel": fjac},
                     ["jacobian_faces", "jacobian_faces_aij"])
             self.boundary.append((label, r, j))
             self.geometry.faces(label)  # fails early on a missing label
@@ -176,8 +178,8 @@ class Form:
         self._rloc.zeroEntries()
         rarr = self._rloc.getArray()
         if self._res is not None:
-            # What the cell loop returns (None for plexem.fem.loops; the smallest det F at
-            # the quadrature points for plexem.fem.mixed), for the caller's checks.
+            # What the cell loop returns (None for the pointwise template; the smallest
+            # det F at the quadrature points for plexem.fem.mixed's), for the caller's checks.
             self.cell_status = self._res(*self._cell_args(uarr), rarr)
         for index, (_, fres, _) in enumerate(self.boundary):
             if fres is not None:
@@ -414,10 +416,10 @@ def integrate(space, kernel, u=None, aux=None, constants=(), label=None,
     form = _FunctionalForm(space, aux, constants, quadrature_order)
     uarr = uloc.getArray(readonly=True)
     if label is None:
-        fn = specialise(loops.TEMPLATE, {"functional_kernel": kernel}, ["functional_cells"])[0]
+        fn = specialise(pointwise, {"functional_kernel": kernel}, ["functional_cells"])[0]
         local = fn(*form._cell_args(uarr))
     else:
-        fn = specialise(loops.TEMPLATE, {"boundary_functional_kernel": kernel},
+        fn = specialise(pointwise, {"boundary_functional_kernel": kernel},
                         ["functional_faces"])[0]
         form.boundary = [(label, None, None)]
         form._face_constants = [form.constants]

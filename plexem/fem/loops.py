@@ -1,8 +1,12 @@
-"""Compiled assembly loops: source templates (specialised by plexem.fem.codegen) and the
-kernel-independent helpers they share.
+"""The kernel-independent parts of the compiled assembly loops: evaluation of the solution,
+the auxiliary fields and the basis at quadrature points, element matrices by blocks, and
+their insertion into PETSc matrices.
 
-The loops never know which law they integrate: they evaluate the solution and the
-auxiliary fields at each quadrature point, call the pointwise kernel, and scatter.
+The loops themselves are templates specialised per kernel by plexem.fem.codegen
+(plexem.fem.templates.pointwise for the kernels below, plexem.fem.templates.mixed for the
+condensed mixed mechanics).  They never know which law they integrate: they evaluate the
+solution and the auxiliary fields at each quadrature point, call the pointwise kernel, and
+scatter.
 
 Kernel signatures (PETSc's pointwise convention, all arrays preallocated by the loop):
   residual(u, gu, a, ga, x, k, f0, f1)        f0[c] against phi, f1[c, d] against dphi/dx_d
@@ -22,7 +26,7 @@ kernel leaves at zero are skipped in the element matrix, which keeps vector prob
 Jacobian loops accumulate an element matrix by component blocks, ``kb[k, l, a, b]`` (test
 component k at node a, trial component l at node b; P0 components use node 0 only), and
 ``active[k, l]`` records which blocks the kernel touched in this element.  They add it to
-the matrix in one of three ways (``mode``):
+the matrix in one of these ways (``mode``, ``insert_element``):
   INSERT_LOCAL  every row with MatSetValuesLocal (any matrix type; the first assembly,
                 which fixes the nonzero pattern);
   INSERT_CSR    rows owned by this rank straight into the values of an assembled AIJ
@@ -40,13 +44,14 @@ Ao, COL_CONSTRAINED for a Dirichlet dof, COL_MISSING if in neither block).
 
 Inside the loops, rows of the tabulations and per-cell arrays are taken with
 plexem.views.row/row2 and the kernels' array arguments passed through plexem.views.unowned:
-numba's own views and the arguments of an inlined kernel cost an atomic reference increment
-and decrement each, at every quadrature point (a quarter of the mechanics Jacobian's
-element computation on the active cube, twelve pairs per point; plexem.views).
+numba's own views and the arguments of an inlined function cost an atomic reference
+increment and decrement each, at every quadrature point (plexem.views).
 """
 
 import numba
 import numpy as np
+
+from plexem.petsc import ADD_VALUES, mat_set_values_local
 
 INSERT_LOCAL, INSERT_CSR, INSERT_GHOST, INSERT_MAP = 0, 1, 2, 3
 ROW_CONSTRAINED, ROW_GHOST = -1, -2
@@ -301,180 +306,166 @@ def _search(ja, lo, hi, c):
     return -1
 
 
-# Pasted into the Jacobian loops of TEMPLATE (at "# <insert csr>") rather than called: numba
-# increfs and decrefs every array argument of a call it cannot prune, and for a call with
-# twenty arrays per element that costs as much as the insertion itself.
-#
-# It adds the active blocks of the element rows owned here to the CSR values a_d / a_o.
-# PETSc numbers the dofs of one point (all fields and components at a vertex, or at the
-# cell) consecutively and gives the rows of one point the same pattern, so an entry's
-# position is searched once per pair of points: rel[block, pa, pb] is where the first
-# column of point pb, first[block, pb], sits in the rows of point pa (rep[pa] is one of
-# them), relative to the row start; an entry at column c is then at rel + c - first,
-# checked against ja, with a plain search where the guess fails (e.g. at constraints).
-# Sets ``ghost_rows`` if the element has rows owned elsewhere and ``missing`` if an entry is
-# not in the pattern.  Block 0 is Ad, block 1 is Ao; point 8 is the cell (P0 dofs).
-_INSERT_CSR = """\
-            ghost_rows = False
-            missing = False
-            for pb in range(9):
-                first[0, pb] = -1
-                first[1, pb] = -1
-                rep[pb] = -1
-            for jj in range(ndof):
+# The insertion of an element matrix, called at the end of every Jacobian element loop of
+# the templates with each array through plexem.views.unowned: these functions are inlined,
+# and numba would otherwise increment and decrement the reference of each of their twenty
+# array arguments per element, which costs as much as the insertion itself.
+@numba.njit(cache=True, inline="always")
+def _insert_csr(dofs, fam, off, stride, kb, active, comp, node, point, first, rep, rel, rowl,
+                cold, colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o):
+    """Adds the active blocks of the element rows owned here to the CSR values a_d / a_o;
+    returns (ghost_rows, missing): whether the element has rows owned elsewhere, and
+    whether an entry is not in the pattern.
+
+    PETSc numbers the dofs of one point (all fields and components at a vertex, or at the
+    cell) consecutively and gives the rows of one point the same pattern, so an entry's
+    position is searched once per pair of points: rel[block, pa, pb] is where the first
+    column of point pb, first[block, pb], sits in the rows of point pa (rep[pa] is one of
+    them), relative to the row start; an entry at column c is then at rel + c - first,
+    checked against ja, with a plain search where the guess fails (e.g. at constraints).
+    Block 0 is Ad, block 1 is Ao; point 8 is the cell (P0 dofs).
+    """
+    ncomp = fam.shape[0]
+    ndof = dofs.shape[0]
+    have_o = ia_o.shape[0] > 0
+    ghost_rows = False
+    missing = False
+    for pb in range(9):
+        first[0, pb] = -1
+        first[1, pb] = -1
+        rep[pb] = -1
+    for jj in range(ndof):
+        dof = dofs[jj]
+        pb = point[jj]
+        cd = cold[dof]
+        co = colo[dof]
+        if cd >= 0:
+            if first[0, pb] < 0 or cd < first[0, pb]:
+                first[0, pb] = cd
+        elif co >= 0:
+            if first[1, pb] < 0 or co < first[1, pb]:
+                first[1, pb] = co
+        r = rowl[dof]
+        if r >= 0:
+            if rep[pb] < 0:
+                rep[pb] = r
+        elif r == ROW_GHOST:
+            ghost_rows = True
+    for pa in range(9):
+        r = rep[pa]
+        if r < 0:
+            continue
+        for pb in range(9):
+            if first[0, pb] >= 0:
+                bd = ia_d[r]
+                rel[0, pa, pb] = _search(ja_d, bd, ia_d[r + 1] - 1, first[0, pb]) - bd
+            if have_o and first[1, pb] >= 0:
+                bo = ia_o[r]
+                rel[1, pa, pb] = _search(ja_o, bo, ia_o[r + 1] - 1, first[1, pb]) - bo
+    for ii in range(ndof):
+        r = rowl[dofs[ii]]
+        if r < 0:
+            continue
+        kr = comp[ii]
+        na = node[ii]
+        pa = point[ii]
+        bd = ia_d[r]
+        ed = ia_d[r + 1]
+        bo = 0
+        eo = 0
+        if have_o:
+            bo = ia_o[r]
+            eo = ia_o[r + 1]
+        for lc in range(ncomp):
+            if not active[kr, lc]:
+                continue
+            for b in range(8 if fam[lc] == 0 else 1):
+                jj = off[lc] + b * stride[lc]
                 dof = dofs[jj]
                 pb = point[jj]
+                v = kb[kr, lc, na, b]
                 cd = cold[dof]
-                co = colo[dof]
                 if cd >= 0:
-                    if first[0, pb] < 0 or cd < first[0, pb]:
-                        first[0, pb] = cd
-                elif co >= 0:
-                    if first[1, pb] < 0 or co < first[1, pb]:
-                        first[1, pb] = co
-                r = rowl[dof]
-                if r >= 0:
-                    if rep[pb] < 0:
-                        rep[pb] = r
-                elif r == ROW_GHOST:
-                    ghost_rows = True
-            for pa in range(9):
-                r = rep[pa]
-                if r < 0:
-                    continue
-                for pb in range(9):
-                    if first[0, pb] >= 0:
-                        bd = ia_d[r]
-                        rel[0, pa, pb] = _search(ja_d, bd, ia_d[r + 1] - 1, first[0, pb]) - bd
-                    if have_o and first[1, pb] >= 0:
-                        bo = ia_o[r]
-                        rel[1, pa, pb] = _search(ja_o, bo, ia_o[r + 1] - 1, first[1, pb]) - bo
-            for ii in range(ndof):
-                r = rowl[dofs[ii]]
-                if r < 0:
-                    continue
-                kr = comp[ii]
-                na = node[ii]
-                pa = point[ii]
-                bd = ia_d[r]
-                ed = ia_d[r + 1]
-                bo = 0
-                eo = 0
-                if have_o:
-                    bo = ia_o[r]
-                    eo = ia_o[r + 1]
-                for lc in range(ncomp):
-                    if not active[kr, lc]:
-                        continue
-                    for b in range(8 if fam[lc] == 0 else 1):
-                        jj = off[lc] + b * stride[lc]
-                        dof = dofs[jj]
-                        pb = point[jj]
-                        v = kb[kr, lc, na, b]
-                        cd = cold[dof]
-                        if cd >= 0:
-                            p = bd + rel[0, pa, pb] + cd - first[0, pb]
-                            if p < bd or p >= ed or ja_d[p] != cd:
-                                p = _search(ja_d, bd, ed - 1, cd)
-                            if p >= 0:
-                                a_d[p] += v
-                            else:
-                                missing = True
-                            continue
-                        co = colo[dof]
-                        if co >= 0 and have_o:
-                            p = bo + rel[1, pa, pb] + co - first[1, pb]
-                            if p < bo or p >= eo or ja_o[p] != co:
-                                p = _search(ja_o, bo, eo - 1, co)
-                            if p >= 0:
-                                a_o[p] += v
-                            else:
-                                missing = True
-                        elif co != COL_CONSTRAINED:
-                            missing = True
-"""
-
-# The end of every Jacobian element loop (at "# <insert element c>" or "... k>", the name of
-# the element index the ghost list records): the element's blocks go into the CSR values
-# (INSERT_CSR, INSERT_MAP; either sets ``missing`` and ``ghost_rows``), or are expanded and
-# added by MatSetValuesLocal.
-_INSERT_ELEMENT = """\
-        if mode == INSERT_CSR or mode == INSERT_MAP:
-            if mode == INSERT_MAP:
-                # <insert map>
-            else:
-                # <insert csr>
-            if missing:
-                return MISSING
-            if ghost_rows:
-                ghost[out] = ELEMENT
-                out += 1
-        else:
-            _expand(kb, active, comp, node, ke)
-            for i in range(ndof):
-                ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
-                rows[i] = dofs[i] if ok else -1
-            out |= mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
-                                        ADD_VALUES)
-"""
-
-# The MatSetValuesLocal entry point over jacobian_cells_aij (at "# <jacobian_cells>").
-_JACOBIAN_CELLS = r'''
-@numba.njit(cache=True)
-def jacobian_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-                   invj, wdet, aux_n, aux_c, aux_q, consts, mat):
-    """MatSetValuesLocal(mat, cell dofs, cell dofs, element matrix, ADD_VALUES) per cell."""
-    ei = np.zeros(0, dtype=cell_dofs.dtype)
-    return jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                              phi, dphi, invj, wdet, aux_n, aux_c, aux_q, consts,
-                              np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
-                              ei, np.zeros(0), np.zeros(0, dtype=np.int64), NO_MAP)
-'''
-
-
-# Pasted likewise (at "# <insert map>"): the element's active blocks through the positions
-# of ``pos`` (row MAPROW: the loop's index into its cells), rows owned elsewhere skipped
-# there (-1) and flagged in ``ghost_rows`` for INSERT_GHOST.
-_INSERT_MAP = """\
-            ghost_rows = False
-            missing = False  # the map holds every entry
-            for jj in range(ndof):
-                if rowl[dofs[jj]] == ROW_GHOST:
-                    ghost_rows = True
-            e = 0
-            for ii in range(ndof):
-                kr = comp[ii]
-                na = node[ii]
-                for jj in range(ndof):
-                    p = pos[MAPROW, e]
-                    e += 1
-                    lc = comp[jj]
-                    if p == -1 or not active[kr, lc]:
-                        continue
-                    v = kb[kr, lc, na, node[jj]]
+                    p = bd + rel[0, pa, pb] + cd - first[0, pb]
+                    if p < bd or p >= ed or ja_d[p] != cd:
+                        p = _search(ja_d, bd, ed - 1, cd)
                     if p >= 0:
                         a_d[p] += v
                     else:
-                        a_o[-p - 2] += v
-"""
+                        missing = True
+                    continue
+                co = colo[dof]
+                if co >= 0 and have_o:
+                    p = bo + rel[1, pa, pb] + co - first[1, pb]
+                    if p < bo or p >= eo or ja_o[p] != co:
+                        p = _search(ja_o, bo, eo - 1, co)
+                    if p >= 0:
+                        a_o[p] += v
+                    else:
+                        missing = True
+                elif co != COL_CONSTRAINED:
+                    missing = True
+    return ghost_rows, missing
 
 
-def _indented(snippet):
-    """A pasted snippet one level deeper (inside the CSR/map branch of _INSERT_ELEMENT)."""
-    return "".join("    " + line if line.strip() else line
-                   for line in snippet.splitlines(keepends=True))
+@numba.njit(cache=True, inline="always")
+def _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos):
+    """Adds the element's active blocks through the positions of row ``maprow`` of ``pos``
+    (rows owned elsewhere are -1 there); returns whether the element has such rows."""
+    ndof = dofs.shape[0]
+    ghost_rows = False
+    for jj in range(ndof):
+        if rowl[dofs[jj]] == ROW_GHOST:
+            ghost_rows = True
+    e = 0
+    for ii in range(ndof):
+        kr = comp[ii]
+        na = node[ii]
+        for jj in range(ndof):
+            p = pos[maprow, e]
+            e += 1
+            lc = comp[jj]
+            if p == -1 or not active[kr, lc]:
+                continue
+            v = kb[kr, lc, na, node[jj]]
+            if p >= 0:
+                a_d[p] += v
+            else:
+                a_o[-p - 2] += v
+    return ghost_rows
 
 
-def complete_template(source):
-    """A loop template with its shared pieces pasted in (this module's and plexem.fem.mixed's)."""
-    insert = _INSERT_ELEMENT.replace("                # <insert csr>\n", _indented(_INSERT_CSR))
-    insert = insert.replace("                # <insert map>\n", _indented(_INSERT_MAP))
-    # The element index the ghost list records, and the loop's index (the map's row).
-    for element, index in (("c", "ci"), ("k", "k")):
-        source = source.replace(f"        # <insert element {element}>\n",
-                                insert.replace("ghost[out] = ELEMENT", f"ghost[out] = {element}")
-                                .replace("MAPROW", index))
-    return source.replace("# <jacobian_cells>\n", _JACOBIAN_CELLS)
+@numba.njit(cache=True, inline="always")
+def insert_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, active, comp,
+                   node, point, ke, rows, first, rep, rel, rowl, cold, colo, ia_d, ja_d, a_d,
+                   ia_o, ja_o, a_o, ghost, pos):
+    """Adds the element matrix of blocks ``kb`` (``active``) of the element ``element`` (row
+    ``maprow`` of the insertion map) as ``mode`` says (module doc) and returns the loop's
+    new ``out``: INSERT_CSR and INSERT_MAP count the elements with rows owned elsewhere,
+    listed in ``ghost``, and return MISSING for an entry outside the pattern; INSERT_LOCAL
+    and INSERT_GHOST expand the blocks into ``ke`` and or the MatSetValuesLocal error codes
+    (``rows``: scratch)."""
+    if mode == INSERT_CSR or mode == INSERT_MAP:
+        if mode == INSERT_MAP:
+            ghost_rows = _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos)
+            missing = False  # the map holds every entry
+        else:
+            ghost_rows, missing = _insert_csr(dofs, fam, off, stride, kb, active, comp, node,
+                                              point, first, rep, rel, rowl, cold, colo, ia_d,
+                                              ja_d, a_d, ia_o, ja_o, a_o)
+        if missing:
+            return MISSING
+        if ghost_rows:
+            ghost[out] = element
+            out += 1
+        return out
+    _expand(kb, active, comp, node, ke)
+    ndof = dofs.shape[0]
+    for i in range(ndof):
+        ok = mode == INSERT_LOCAL or rowl[dofs[i]] == ROW_GHOST
+        rows[i] = dofs[i] if ok else -1
+    return out | mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
+                                      ADD_VALUES)
 
 
 @numba.njit(cache=True)
@@ -540,17 +531,6 @@ def _jacobian_scratch(ncomp, ndof, naux, mode, idx_dtype):
             np.zeros((ncomp, ncomp, 3, 3)))
 
 
-_TEMPLATE = r'''
-import numba
-import numpy as np
-from plexem.petsc import mat_set_values_local, ADD_VALUES
-from plexem.views import row, row2, unowned
-from plexem.fem.loops import (COL_CONSTRAINED, INSERT_CSR, INSERT_LOCAL, INSERT_MAP, MISSING,
-                              NO_MAP, ROW_GHOST, _add_blocks, _aux_t, _basis_t, _corners,
-                              _expand, _gather, _jacobian_scratch, _position, _search,
-                              _solution_t, element_layout)
-
-
 @numba.njit(cache=True, inline="always")
 def _evaluate(c, q, ue, fam, off, stride, phi_q, gphi, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
     """Solution and aux at point q of cell c (gphi: physical basis gradients)."""
@@ -607,6 +587,7 @@ def _evaluate(c, q, ue, fam, off, stride, phi_q, gphi, aux_n, aux_c, aux_q, cv, 
 
 @numba.njit(cache=True, inline="always")
 def _point(xc, phi_q, gphi, dphi_q, invj_q, x):
+    """x = the physical point and gphi[b, d] = d phi_b/dx_d at one reference point."""
     for i in range(3):
         s = 0.0
         for b in range(8):
@@ -620,6 +601,7 @@ def _point(xc, phi_q, gphi, dphi_q, invj_q, x):
 
 @numba.njit(cache=True, inline="always")
 def _add_residual(re, w, fam, off, stride, phi_q, gphi, f0, f1):
+    """re += w (f0 phi + f1 . grad phi) for every component (P0 ones: w f0)."""
     for k in range(fam.shape[0]):
         if fam[k] == 0:
             for b in range(8):
@@ -631,309 +613,9 @@ def _add_residual(re, w, fam, off, stride, phi_q, gphi, f0, f1):
 
 
 @numba.njit(cache=True, inline="always")
-def _add_jacobian(ke, w, fam, off, stride, phi_q, gphi, g0, g1, g2, g3, tmp):
-    """ke += w * sum over the nonzero blocks of g0..g3 (tmp: 8 x 3 scratch).
-
-    The element-layout form of _add_blocks: the production loops use _add_blocks, this one
-    is kept for code that builds whole element matrices from these helpers (benchmarks).
-    """
-    ncomp = fam.shape[0]
-    for k in range(ncomp):
-        nk = 8 if fam[k] == 0 else 1
-        for l in range(ncomp):
-            nl = 8 if fam[l] == 0 else 1
-            # g3: test gradient x trial gradient (only Q1 x Q1 blocks can be nonzero).
-            if nk == 8 and nl == 8:
-                nz = False
-                for d in range(3):
-                    for e in range(3):
-                        if g3[k, l, d, e] != 0.0:
-                            nz = True
-                if nz:
-                    for a_ in range(8):
-                        for e in range(3):
-                            tmp[a_, e] = (gphi[a_, 0] * g3[k, l, 0, e]
-                                          + gphi[a_, 1] * g3[k, l, 1, e]
-                                          + gphi[a_, 2] * g3[k, l, 2, e])
-                    for a_ in range(8):
-                        ra = off[k] + a_ * stride[k]
-                        for b in range(8):
-                            ke[ra, off[l] + b * stride[l]] += w * (
-                                tmp[a_, 0] * gphi[b, 0] + tmp[a_, 1] * gphi[b, 1]
-                                + tmp[a_, 2] * gphi[b, 2])
-            # g2: test gradient x trial value.
-            if nk == 8:
-                nz = g2[k, l, 0] != 0.0 or g2[k, l, 1] != 0.0 or g2[k, l, 2] != 0.0
-                if nz:
-                    for a_ in range(8):
-                        t = gphi[a_, 0] * g2[k, l, 0] + gphi[a_, 1] * g2[k, l, 1] \
-                            + gphi[a_, 2] * g2[k, l, 2]
-                        ra = off[k] + a_ * stride[k]
-                        for b in range(nl):
-                            pb = phi_q[b] if nl == 8 else 1.0
-                            ke[ra, off[l] + b * stride[l]] += w * t * pb
-            # g1: test value x trial gradient.
-            if nl == 8:
-                nz = g1[k, l, 0] != 0.0 or g1[k, l, 1] != 0.0 or g1[k, l, 2] != 0.0
-                if nz:
-                    for b in range(8):
-                        t = gphi[b, 0] * g1[k, l, 0] + gphi[b, 1] * g1[k, l, 1] \
-                            + gphi[b, 2] * g1[k, l, 2]
-                        cb = off[l] + b * stride[l]
-                        for a_ in range(nk):
-                            pa = phi_q[a_] if nk == 8 else 1.0
-                            ke[off[k] + a_ * stride[k], cb] += w * pa * t
-            # g0: values.
-            if g0[k, l] != 0.0:
-                for a_ in range(nk):
-                    pa = phi_q[a_] if nk == 8 else 1.0
-                    for b in range(nl):
-                        pb = phi_q[b] if nl == 8 else 1.0
-                        ke[off[k] + a_ * stride[k], off[l] + b * stride[l]] += (
-                            w * g0[k, l] * pa * pb)
-
-
-@numba.njit(cache=True)
-def residual_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi, dphi,
-                   invj, wdet, aux_n, aux_c, aux_q, consts, rloc):
-    """rloc[cell dofs] += cell residuals over ``cells`` (all cells: cells = arange)."""
-    ncomp = fam.shape[0]
-    ndof = cell_dofs.shape[1]
-    naux = aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2]
-    nq = phi.shape[0]
-    ue = np.empty(ndof)
-    re = np.empty(ndof)
-    xc = np.empty((8, 3))
-    gphi = np.empty((8, 3))
-    x = np.empty(3)
-    u = np.empty(ncomp)
-    gu = np.empty((ncomp, 3))
-    a = np.empty(naux)
-    ga = np.empty((naux, 3))
-    f0 = np.zeros(ncomp)
-    f1 = np.zeros((ncomp, 3))
-    for ci in range(cells.shape[0]):
-        c = cells[ci]
-        cv = row(cell_vertices, c)
-        _gather(row(cell_dofs, c), uloc, ue)
-        re[:] = 0.0
-        _corners(cv, coords, xc)
-        for q in range(nq):
-            _point(xc, row(phi, q), gphi, row(dphi, q), row2(invj, c, q), x)
-            _evaluate(c, q, ue, fam, off, stride, row(phi, q), gphi, aux_n, aux_c, aux_q, cv,
-                      u, gu, a, ga)
-            residual_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
-                            unowned(consts), unowned(f0), unowned(f1))
-            _add_residual(re, wdet[c, q], fam, off, stride, row(phi, q), gphi, f0, f1)
-        for i in range(ndof):
-            rloc[cell_dofs[c, i]] += re[i]
-
-
-# fastmath "contract" lets LLVM fuse the multiply-adds of the element matrices into FMAs
-# (nothing else of fastmath): about a tenth off the element computation.
-@numba.njit(cache=True, fastmath={"contract"})
-def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi,
-                       dphi, invj, wdet, aux_n, aux_c, aux_q, consts, mode, mat, rowl, cold,
-                       colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost, pos):
-    """Element Jacobians of ``cells`` added to the matrix as ``mode`` says (module doc).
-
-    INSERT_CSR returns the number of cells with rows owned elsewhere, listed in ``ghost``,
-    or MISSING; the other modes return the or-ed MatSetValuesLocal error codes.
-    """
-    ncomp = fam.shape[0]
-    ndof = cell_dofs.shape[1]
-    naux = aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2]
-    nq = phi.shape[0]
-    comp, node, point = element_layout(fam, off, stride, ndof)
-    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2,
-     g3) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
-    have_o = ia_o.shape[0] > 0
-    # What the kernel reads (codegen.kernel_reads; constants): the rest is never computed.
-    reads_u, reads_gu, reads_a, reads_ga, reads_x = jacobian_kernel_reads[:5]
-    out = 0
-    for ci in range(cells.shape[0]):
-        c = cells[ci]
-        cv = row(cell_vertices, c)
-        dofs = row(cell_dofs, c)
-        if reads_u or reads_gu:
-            _gather(dofs, uloc, ue)
-        if reads_x:
-            _corners(cv, coords, xc)
-        active[:, :] = False
-        for q in range(nq):
-            if reads_x:
-                _position(xc, row(phi, q), x)
-            _basis_t(row(phi, q), row(dphi, q), row2(invj, c, q), tb)
-            if reads_u or reads_gu:
-                _solution_t(ue, fam, off, stride, tb, u, gu, reads_u, reads_gu)
-            if reads_a or reads_ga:
-                _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
-            jacobian_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
-                            unowned(consts), unowned(g0), unowned(g1), unowned(g2), unowned(g3))
-            _add_blocks(kb, active, wdet[c, q], fam, tb, g0, g1, g2, g3)
-        # <insert element c>
-    return out
-
-
-# <jacobian_cells>
-
-
-@numba.njit(cache=True)
-def residual_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                   fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, rloc):
-    """Boundary-face residuals: like residual_cells, on the Gauss points of faces."""
-    ncomp = fam.shape[0]
-    ndof = cell_dofs.shape[1]
-    naux = aux_n.shape[1] + aux_c.shape[1]
-    nq = fphi.shape[1]
-    aux_q = np.zeros((1, 1, 0))
-    ue = np.empty(ndof)
-    re = np.empty(ndof)
-    xc = np.empty((8, 3))
-    gphi = np.empty((8, 3))
-    x = np.empty(3)
-    u = np.empty(ncomp)
-    gu = np.empty((ncomp, 3))
-    a = np.empty(naux)
-    ga = np.empty((naux, 3))
-    f0 = np.zeros(ncomp)
-    f1 = np.zeros((ncomp, 3))
-    for k in range(fcells.shape[0]):
-        c = fcells[k]
-        lf = lfaces[k]
-        cv = row(cell_vertices, c)
-        _gather(row(cell_dofs, c), uloc, ue)
-        re[:] = 0.0
-        _corners(cv, coords, xc)
-        for q in range(nq):
-            _point(xc, row2(fphi, lf, q), gphi, row2(fdphi, lf, q), row2(finvj, k, q), x)
-            _evaluate(c, 0, ue, fam, off, stride, row2(fphi, lf, q), gphi, aux_n, aux_c, aux_q, cv,
-                      u, gu, a, ga)
-            boundary_residual_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
-                                     row2(fnormal, k, q), unowned(consts), unowned(f0),
-                                     unowned(f1))
-            _add_residual(re, fda[k, q], fam, off, stride, row2(fphi, lf, q), gphi, f0, f1)
-        for i in range(ndof):
-            rloc[cell_dofs[c, i]] += re[i]
-
-
-@numba.njit(cache=True, fastmath={"contract"})
-def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off,
-                       stride, fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, mode,
-                       mat, rowl, cold, colo, ia_d, ja_d, a_d, ia_o, ja_o, a_o, ghost, pos):
-    """Boundary-face Jacobians (of the faces' cells' dofs), added as ``mode`` says; like
-    jacobian_cells_aij, with ``ghost`` listing face indices (into fcells)."""
-    ncomp = fam.shape[0]
-    ndof = cell_dofs.shape[1]
-    naux = aux_n.shape[1] + aux_c.shape[1]
-    nq = fphi.shape[1]
-    aux_q = np.zeros((1, 1, 0))
-    comp, node, point = element_layout(fam, off, stride, ndof)
-    (ue, kb, active, ke, rows, first, rep, rel, xc, tb, x, u, gu, a, ga, g0, g1, g2,
-     g3) = _jacobian_scratch(ncomp, ndof, naux, mode, cell_dofs.dtype)
-    have_o = ia_o.shape[0] > 0
-    reads_u, reads_gu, reads_a, reads_ga, reads_x = boundary_jacobian_kernel_reads[:5]
-    out = 0
-    for k in range(fcells.shape[0]):
-        c = fcells[k]
-        lf = lfaces[k]
-        cv = row(cell_vertices, c)
-        dofs = row(cell_dofs, c)
-        if reads_u or reads_gu:
-            _gather(dofs, uloc, ue)
-        if reads_x:
-            _corners(cv, coords, xc)
-        active[:, :] = False
-        for q in range(nq):
-            if reads_x:
-                _position(xc, row2(fphi, lf, q), x)
-            _basis_t(row2(fphi, lf, q), row2(fdphi, lf, q), row2(finvj, k, q), tb)
-            if reads_u or reads_gu:
-                _solution_t(ue, fam, off, stride, tb, u, gu, reads_u, reads_gu)
-            if reads_a or reads_ga:
-                _aux_t(c, 0, tb, aux_n, aux_c, aux_q, cv, a, ga, reads_a, reads_ga)
-            boundary_jacobian_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
-                                     row2(fnormal, k, q), unowned(consts), unowned(g0),
-                                     unowned(g1), unowned(g2), unowned(g3))
-            _add_blocks(kb, active, fda[k, q], fam, tb, g0, g1, g2, g3)
-        # <insert element k>
-    return out
-
-
-@numba.njit(cache=True)
-def jacobian_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                   fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts, mat):
-    """MatSetValuesLocal of each boundary face's Jacobian (over its cell's dofs)."""
-    ei = np.zeros(0, dtype=cell_dofs.dtype)
-    return jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off,
-                              stride, fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts,
-                              np.int64(INSERT_LOCAL), mat, ei, ei, ei, ei, ei, np.zeros(0), ei,
-                              ei, np.zeros(0), np.zeros(0, dtype=np.int64), NO_MAP)
-
-
-@numba.njit(cache=True)
-def functional_cells(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, stride, phi,
-                     dphi, invj, wdet, aux_n, aux_c, aux_q, consts):
-    """Sum over ``cells`` of the integral of functional_kernel."""
-    ncomp = fam.shape[0]
-    ndof = cell_dofs.shape[1]
-    naux = aux_n.shape[1] + aux_c.shape[1] + aux_q.shape[2]
-    nq = phi.shape[0]
-    ue = np.empty(ndof)
-    xc = np.empty((8, 3))
-    gphi = np.empty((8, 3))
-    x = np.empty(3)
-    u = np.empty(ncomp)
-    gu = np.empty((ncomp, 3))
-    a = np.empty(naux)
-    ga = np.empty((naux, 3))
-    total = 0.0
-    for ci in range(cells.shape[0]):
-        c = cells[ci]
-        cv = row(cell_vertices, c)
-        _gather(row(cell_dofs, c), uloc, ue)
-        _corners(cv, coords, xc)
-        for q in range(nq):
-            _point(xc, row(phi, q), gphi, row(dphi, q), row2(invj, c, q), x)
-            _evaluate(c, q, ue, fam, off, stride, row(phi, q), gphi, aux_n, aux_c, aux_q, cv,
-                      u, gu, a, ga)
-            total += wdet[c, q] * functional_kernel(unowned(u), unowned(gu), unowned(a),
-                                                    unowned(ga), unowned(x), unowned(consts))
-    return total
-
-
-@numba.njit(cache=True)
-def functional_faces(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, fam, off, stride,
-                     fphi, fdphi, finvj, fda, fnormal, aux_n, aux_c, consts):
-    ncomp = fam.shape[0]
-    ndof = cell_dofs.shape[1]
-    naux = aux_n.shape[1] + aux_c.shape[1]
-    nq = fphi.shape[1]
-    aux_q = np.zeros((1, 1, 0))
-    ue = np.empty(ndof)
-    xc = np.empty((8, 3))
-    gphi = np.empty((8, 3))
-    x = np.empty(3)
-    u = np.empty(ncomp)
-    gu = np.empty((ncomp, 3))
-    a = np.empty(naux)
-    ga = np.empty((naux, 3))
-    total = 0.0
-    for k in range(fcells.shape[0]):
-        c = fcells[k]
-        lf = lfaces[k]
-        cv = row(cell_vertices, c)
-        _gather(row(cell_dofs, c), uloc, ue)
-        _corners(cv, coords, xc)
-        for q in range(nq):
-            _point(xc, row2(fphi, lf, q), gphi, row2(fdphi, lf, q), row2(finvj, k, q), x)
-            _evaluate(c, 0, ue, fam, off, stride, row2(fphi, lf, q), gphi, aux_n, aux_c, aux_q, cv,
-                      u, gu, a, ga)
-            total += fda[k, q] * boundary_functional_kernel(unowned(u), unowned(gu), unowned(a),
-                                                            unowned(ga), unowned(x),
-                                                            row2(fnormal, k, q),
-                                                            unowned(consts))
-    return total
-'''
-
-TEMPLATE = complete_template(_TEMPLATE)
+def _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a, ga):
+    """u, grad u and the auxiliary fields at point q of cell c; not the auxiliary fields'
+    gradients (for kernels that take none: with nodal fibres that is 240 of the point's
+    multiply-adds in the mechanics)."""
+    _solution_t(ue, fam, off, stride, tb, u, gu, True, True)
+    _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, True, False)

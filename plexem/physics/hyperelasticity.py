@@ -17,9 +17,8 @@ psi_kl = d2Psi/dc_k dc_l (the law's job), and B_k = F A_k, H_k = B_k F^T:
 
 All of it is computed from the scaled frame vectors E_i = e_i / g_i and their push-forwards
 w_i = F E_i (3 x 3 each): c_(ij) = w_i . w_j, H_(ij) = sym(w_i (x) w_j), B_(ij) =
-sym(w_i (x) E_j) (sym: the mean of both orders), so no 3 x 3 tensor A_k is ever formed.
-That takes a fifth of the multiply-adds of forming A_k, B_k and H_k (about 120 for the
-stress and 900 for the tangent, against 760 and 1620; scaling/README.md, "Session 7").
+sym(w_i (x) E_j) (sym: the mean of both orders), so no 3 x 3 tensor A_k is ever formed,
+which saves most of the multiply-adds of forming A_k, B_k and H_k.
 
 The reference state is made stress-free at p = 0: most laws (Holzapfel-Ogden's isotropic
 term, neo-Hookean) have a spherical stress G(I) = p_ref I at rest, which the incompressible
@@ -31,8 +30,9 @@ computes p_ref for any law.
 An active stress T_a (x) f0 (x) f0 (second Piola-Kirchhoff) may be added instead of or next
 to the active strain: G_a = T_a (F f0) (x) (F f0).
 
-``KERNEL_TEMPLATE`` is the source of the pointwise kernels of the three-field loop
-(plexem.fem.mixed), specialised per law by plexem.fem.codegen so numba's cache works.
+The kernels of the mechanics loops (plexem.fem.mixed), ``stress_residual`` (G) and
+``stress_jacobian`` (G and dG/dF), are the template plexem.physics.templates.stress_kernels,
+specialised per law (its ``energy``) by plexem.fem.codegen so that numba's cache works.
 """
 
 import math
@@ -40,11 +40,11 @@ import math
 import numba
 import numpy as np
 
-from plexem.views import scratch_view  # noqa: F401  (the kernels import it from here)
+from plexem.views import scratch_view  # noqa: F401  (the stress kernels' work views)
 
 # Layout of the constants array of the mechanics kernels.
-# K_AUGMENTED: the augmented-Lagrangian coefficient of the two-field loop (plexem.fem.mixed),
-# read by the loop, not by these kernels.
+# K_AUGMENTED: the augmented-Lagrangian coefficient gamma (plexem.physics.incompressible),
+# read by the loops of plexem.fem.mixed, not by these kernels.
 K_ACTIVE_STRAIN, K_GAMMA0, K_K0, K_ACTIVE_STRESS, K_P_REF, K_AUGMENTED, K_MATERIAL = range(7)
 # Layout of the per-point auxiliary array: xi, then the frame (f0, s0, n0: 9).
 A_XI, A_FRAME, NAUX = 0, 1, 10
@@ -154,9 +154,8 @@ def kirchhoff_tangent(W, E, FS, d2psi, M, U, DB, dG):
     DB_p = 4 sum_q psi_pq B_q = 4 W^T M_p E (M_p: the frame matrix of row p of d2psi).  Rows
     of d2psi that are zero (components the law does not depend on: fn and sn for
     Holzapfel-Ogden) are skipped.  Each DB_p is added at once to the 9 contiguous (k, L)
-    entries of every (i, m), which the compiler vectorises: a third less time per point
-    than summing over p innermost (scaling/README.md, "Session 8").  M, U, DB (3 x 3) are
-    scratch; dG is symmetric in (i, m) because G is."""
+    entries of every (i, m), which the compiler vectorises (unlike a sum over p
+    innermost).  M, U, DB (3 x 3) are scratch; dG is symmetric in (i, m) because G is."""
     for i in range(3):
         for m in range(i, 3):
             for kc in range(3):
@@ -249,68 +248,3 @@ def add_active_tangent(F, f0, ta, dG):
                 dG[i, m, i, L] += ta * f0[L] * fm
                 dG[m, i, i, L] += ta * fm * f0[L]
 
-
-KERNEL_TEMPLATE = r'''
-import numba
-from plexem.physics.hyperelasticity import (A_FRAME, A_XI, K_ACTIVE_STRESS, K_MATERIAL,
-                                            K_P_REF, WORK_SIZE, active_strain_factors,
-                                            add_active_stress, add_active_tangent,
-                                            add_spherical, add_spherical_tangent,
-                                            elastic_components, kirchhoff_stress,
-                                            kirchhoff_tangent, material_frame, push_forward,
-                                            scaled_frame, scratch_view)
-
-# Layout of the work array: frame 0, E 9, W 18, T 27, FS 36, P 45, g 54, c 57, dpsi 63,
-# d2psi 69 (6 x 6), cof 105, M 114, U 123, DB 132; 141 used.
-
-
-@numba.njit(cache=True, inline="always")
-def _stress(F, a, k, G, work):
-    if work.shape[0] < WORK_SIZE:  # the scratch views below are unchecked
-        raise ValueError("work: an array of WORK_SIZE numbers expected")
-    frame = scratch_view(work, 0, (3, 3))
-    E = scratch_view(work, 9, (3, 3))
-    W = scratch_view(work, 18, (3, 3))
-    g = scratch_view(work, 54, (3,))
-    c = scratch_view(work, 57, (6,))
-    dpsi = scratch_view(work, 63, (6,))
-    d2psi = scratch_view(work, 69, (6, 6))
-    material_frame(a, A_FRAME, frame)
-    xi = a[A_XI]
-    active_strain_factors(xi, k, g)
-    scaled_frame(frame, g, E)
-    push_forward(F, E, W)
-    elastic_components(W, c)
-    material_energy(c, k[K_MATERIAL:], dpsi, d2psi)
-    kirchhoff_stress(W, E, dpsi, scratch_view(work, 45, (3, 3)), scratch_view(work, 27, (3, 3)),
-                     G, scratch_view(work, 36, (3, 3)))
-    # Active stress T_a = -scale * xi (xi < 0 in contraction), along the reference fibre.
-    ta = -k[K_ACTIVE_STRESS] * xi
-    if ta != 0.0:
-        add_active_stress(F, frame[0], ta, G)
-    if k[K_P_REF] != 0.0:
-        add_spherical(F, k[K_P_REF], G, scratch_view(work, 105, (3, 3)))
-    return ta
-
-
-# Both kernels are inlined into the loops (no call per quadrature point).
-@numba.njit(cache=True, inline="always")
-def stress_residual(F, a, x, k, G, work):
-    # G(u) = dPsi/dF F^T at one point.
-    _stress(F, a, k, G, work)
-
-
-@numba.njit(cache=True, inline="always")
-def stress_jacobian(F, a, x, k, G, dG, work):
-    # G(u) and dG/dF at one point.
-    ta = _stress(F, a, k, G, work)
-    frame = scratch_view(work, 0, (3, 3))
-    d2psi = scratch_view(work, 69, (6, 6))
-    kirchhoff_tangent(scratch_view(work, 18, (3, 3)), scratch_view(work, 9, (3, 3)),
-                      scratch_view(work, 36, (3, 3)), d2psi, scratch_view(work, 114, (3, 3)),
-                      scratch_view(work, 123, (3, 3)), scratch_view(work, 132, (3, 3)), dG)
-    if ta != 0.0:
-        add_active_tangent(F, frame[0], ta, dG)
-    if k[K_P_REF] != 0.0:
-        add_spherical_tangent(F, k[K_P_REF], dG, scratch_view(work, 105, (3, 3)))
-'''

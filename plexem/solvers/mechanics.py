@@ -65,9 +65,11 @@ from plexem.fem.codegen import specialise
 from plexem.fem.space import ORDERINGS, DirichletBC, Field, FunctionSpace, NormalBC
 from plexem.petsc import init, libpetsc, snes_get_lag_preconditioner, snes_set_lag_preconditioner
 from plexem.physics import hyperelasticity as he
+from plexem.physics import incompressible
 from plexem.physics import materials as material_registry
 from plexem.physics import mechanics_boundary as mb
 from plexem.physics.activation import ACTIVATION, I_GAMMA0, I_K0
+from plexem.physics.templates import stress_kernels
 from plexem.solvers.nonlinear import NonlinearSolver, SolverDivergedError
 
 PETSc = init()
@@ -125,7 +127,9 @@ class MechanicsSolver(NonlinearSolver):
         if self.formulation not in mixed.TEMPLATES:
             raise MechanicsError(f"-{prefix}formulation: unknown '{self.formulation}' "
                                  f"(known: {', '.join(mixed.TEMPLATES)})")
-        template = mixed.TEMPLATES[self.formulation]
+        # The condensed mixed loops of the formulation (plexem.fem.mixed), integrating the
+        # incompressible u-p formulation of plexem.physics.incompressible.
+        template = mixed.with_formulation(mixed.TEMPLATES[self.formulation], incompressible)
         self.augmented_lagrangian = options.get_real(prefix + "augmented_lagrangian", 0.0,
                                                      nonnegative=True)
         if self.augmented_lagrangian > 0.0:
@@ -159,7 +163,7 @@ class MechanicsSolver(NonlinearSolver):
         consts[he.K_AUGMENTED] = self.augmented_lagrangian
         consts[he.K_MATERIAL:] = prm
         self.stress_residual, self.stress_jacobian = specialise(
-            he.KERNEL_TEMPLATE, {"material_energy": self.material.energy},
+            stress_kernels, {"material_energy": self.material.energy},
             ["stress_residual", "stress_jacobian"])
         consts[he.K_P_REF] = self._reference_pressure(consts)
         self.constants = consts
@@ -240,7 +244,7 @@ class MechanicsSolver(NonlinearSolver):
         self._last_good_factor = 0.0
         self.newton_iterations = []
         self.ksp_iterations = []
-        self._cellq = specialise(mixed.TEMPLATE, {"residual_kernel": self.stress_residual},
+        self._cellq = specialise(template, {"residual_kernel": self.stress_residual},
                                  ["cell_quantities"])[0]
 
     # -- set-up ---------------------------------------------------------------------------
