@@ -10,11 +10,6 @@ from plexem.physics.kernel_blocks import zero_jacobian_blocks, zero_residual_blo
 
 
 @numba.njit(cache=True)
-def zero_residual(u, gu, a, ga, x, k, f0, f1):
-    zero_residual_blocks(f0, f1)
-
-
-@numba.njit(cache=True)
 def mass_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
     """g0 = I: the consistent mass matrix of every component."""
     zero_jacobian_blocks(g0, g1, g2, g3)
@@ -48,13 +43,8 @@ def unit(u, gu, a, ga, x, k):
 
 @numba.njit(cache=True)
 def unit_face(u, gu, a, ga, x, n, k):
+    """1 on faces: integrates to the area of a boundary label."""
     return 1.0
-
-
-@numba.njit(cache=True)
-def first_component(u, gu, a, ga, x, k):
-    """u_0: integrates to the (M-weighted) total of the first component."""
-    return u[0]
 
 
 @numba.njit(cache=True)

@@ -18,6 +18,7 @@ import numba
 import numpy as np
 
 from plexem.physics.hyperelasticity import cofactor
+from plexem.physics.incompressible import deformation_gradient
 from plexem.physics.kernel_blocks import zero_jacobian_blocks, zero_residual_blocks
 
 # Constants of the kernels.
@@ -30,9 +31,7 @@ T_TRACTION = 0
 def _cofactor(gu, cof):
     """cof = cof(F) for F = I + gu[0:3]; returns J."""
     F = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            F[i, j] = gu[i, j] + (1.0 if i == j else 0.0)
+    deformation_gradient(gu, F)
     return cofactor(F, cof)
 
 
@@ -50,6 +49,7 @@ def _cofactor_derivative_times(cof, J, w, g1, scale):
 
 @numba.njit(cache=True)
 def follower_pressure_residual(u, gu, a, ga, x, n, k, f0, f1):
+    """f0[i] = p_N (cof(F) N)_i, p_N = k[P_PRESSURE]: the follower pressure's load."""
     cof = gu[0:3, 0:3].copy()
     _cofactor(gu, cof)
     zero_residual_blocks(f0, f1)
@@ -60,6 +60,8 @@ def follower_pressure_residual(u, gu, a, ga, x, n, k, f0, f1):
 
 @numba.njit(cache=True)
 def follower_pressure_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
+    """g1[i, k, L] = p_N d(cof(F) N)_i / dF_kL: the derivative of
+    follower_pressure_residual."""
     cof = gu[0:3, 0:3].copy()
     J = _cofactor(gu, cof)
     zero_jacobian_blocks(g0, g1, g2, g3)
@@ -68,6 +70,8 @@ def follower_pressure_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
 
 @numba.njit(cache=True, inline="always")
 def robin_eta(x, k):
+    """eta at x: k[R_ETA_A] if k[R_AXIS] < 0, else linear in x[axis] from eta_a at x_a to
+    eta_b at x_b."""
     axis = int(k[R_AXIS])
     if axis < 0:
         return k[R_ETA_A]
@@ -77,6 +81,7 @@ def robin_eta(x, k):
 
 @numba.njit(cache=True)
 def robin_residual(u, gu, a, ga, x, n, k, f0, f1):
+    """f0[i] = eta (cof(F) u)_i: the springs' load."""
     cof = gu[0:3, 0:3].copy()
     _cofactor(gu, cof)
     zero_residual_blocks(f0, f1)
@@ -87,6 +92,8 @@ def robin_residual(u, gu, a, ga, x, n, k, f0, f1):
 
 @numba.njit(cache=True)
 def robin_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
+    """g0 = eta cof(F) and g1[i, k, L] = eta d(cof(F) u)_i / dF_kL: the derivative of
+    robin_residual."""
     cof = gu[0:3, 0:3].copy()
     J = _cofactor(gu, cof)
     zero_jacobian_blocks(g0, g1, g2, g3)
@@ -99,6 +106,7 @@ def robin_jacobian(u, gu, a, ga, x, n, k, g0, g1, g2, g3):
 
 @numba.njit(cache=True)
 def traction_residual(u, gu, a, ga, x, n, k, f0, f1):
+    """f0[i] = -t_i, t = k[T_TRACTION:T_TRACTION + 3] (a dead load: no Jacobian)."""
     zero_residual_blocks(f0, f1)
     for i in range(3):
         f0[i] = -k[T_TRACTION + i]

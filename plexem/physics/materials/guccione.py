@@ -23,6 +23,7 @@ I_C, I_BF, I_BT, I_BFS = range(4)
 
 
 def validate(values):
+    """Raise ValueError naming the option unless C > 0 and bf, bt, bfs >= 0."""
     if not values["C"] > 0.0:
         raise ValueError(f"-guccione_C: the stiffness must be positive, got {values['C']:g} kPa")
     for name in ("bf", "bt", "bfs"):
@@ -33,6 +34,8 @@ def validate(values):
 
 @numba.njit(cache=True, inline="always")
 def energy(c, prm, dpsi, d2psi):
+    """Psi(c) of the module doc, filling dpsi = dPsi/dc and d2psi = d2Psi/dc2 (c: the frame
+    components of C_E, plexem.physics.materials; prm: PARAMETERS' array)."""
     bf, bt, bfs = prm[I_BF], prm[I_BT], prm[I_BFS]
     # Green-Lagrange components: E_ii = (c_ii - 1)/2, E_ij = c_ij/2.
     eff, ess, enn = 0.5 * (c[0] - 1.0), 0.5 * (c[1] - 1.0), 0.5 * (c[2] - 1.0)
@@ -51,5 +54,3 @@ def energy(c, prm, dpsi, d2psi):
             d2psi[i, j] = h * dq[i] * dq[j]
         d2psi[i, i] += h * d2q[i]
     return 0.5 * prm[I_C] * (math.exp(q) - 1.0)
-
-

@@ -28,6 +28,8 @@ I_A, I_B, I_AF, I_BF, I_AS, I_BS, I_AFS, I_BFS = range(8)
 
 
 def validate(values):
+    """Raise ValueError naming the option unless every exponent is positive and every
+    stiffness non-negative."""
     for name in PARAMETERS.names:
         v = values[name]
         if name.startswith("b"):
@@ -49,6 +51,8 @@ def _switched_exponential(e, a, b):
 
 @numba.njit(cache=True, inline="always")
 def energy(c, prm, dpsi, d2psi):
+    """Psi(c) of the module doc, filling dpsi = dPsi/dc and d2psi = d2Psi/dc2 (c: the frame
+    components of C_E, plexem.physics.materials; prm: PARAMETERS' array)."""
     a, b = prm[I_A], prm[I_B]
     for i in range(6):
         dpsi[i] = 0.0
