@@ -1,20 +1,24 @@
 """The thermo-electric monodomain solver: exact I-Jacobian, the fast diffusion path against
-the generic form, conservation, temporal order of the ARKIMEX schemes, conduction velocity,
-rank independence, bad input."""
+the generic form, Jacobian reuse, restart from a checkpoint, conservation, temporal order of
+the ARKIMEX schemes, conduction velocity, rank independence, bad input."""
+
+import os
 
 import numpy as np
 import pytest
-from helpers import petsc_options, run_plexem, summary
+from helpers import ROOT, options_from_file, petsc_options, run_plexem, summary
 from mpi4py import MPI
 
 from plexem.fem.taylor import taylor_test
 from plexem.mesh.build import create_box
 from plexem.physics.diffusion import DIFFUSION
-from plexem.solvers.ep import EPSolver
+from plexem.solvers.ep import EPSolver, snes_get_lag_jacobian, snes_set_lag_jacobian
 from plexem.solvers.stimulus import Pulse
 
 TIGHT = {"ep_ksp_rtol": "1e-13", "ep_ksp_atol": "1e-30", "ep_snes_linf_atol": "1e-14",
          "ep_snes_max_it": "30"}
+# The EP experiments' solver settings (Jacobian lagged over 10 Newton iterations, ...).
+EP_OPTS = options_from_file(os.path.join(ROOT, "run", "ep.opts"))
 NONLINEAR = {"d0": 1.5, "d1": 0.4, "d2": 0.3}
 
 
@@ -159,6 +163,137 @@ def test_set_deformation_keeps_the_shape():
     ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), deformation=_deformation(mesh))
     with pytest.raises(ValueError, match="as at construction"):
         ep.set_deformation(np.tile(np.eye(3).ravel(), (mesh.num_cells, 1)))
+
+
+def _stimulated(mesh, **kw):
+    """An EP solver with the EP experiments' settings, a stimulus and a smooth start."""
+    stim = Pulse("s", 2.0, 0.0, 0.3, "box", box=[0, 0.15, 0, 0.4, 0, 0.3])
+    with petsc_options(**dict(EP_OPTS, **kw)):
+        ep = EPSolver(mesh, np.full(mesh.num_vertices, 37.0), [stim],
+                      diffusion=DIFFUSION.values(NONLINEAR),
+                      deformation=_smooth_deformation(mesh, 0))
+    ep.set_state(*_smooth_state(mesh))
+    return ep
+
+
+def _smooth_deformation(mesh, step):
+    """A non-identity F per Gauss point, a function of the cells' centroids and of
+    ``step`` (the same on any partition)."""
+    c = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
+    a = 0.05 * (1 + step / 10)
+    G = np.zeros((mesh.num_cells, 8, 3, 3))
+    for q in range(8):
+        G[:, q, 0, 0] = a * np.sin(3 * c[:, 0] + q)
+        G[:, q, 0, 1] = a * c[:, 1]
+        G[:, q, 1, 1] = -a * np.cos(2 * c[:, 1] - q)
+        G[:, q, 2, 0] = a * c[:, 2] * q / 8
+        G[:, q, 2, 2] = a * c[:, 0]
+    return (np.eye(3) + G).reshape(mesh.num_cells, 8, 9)
+
+
+@pytest.mark.parallel
+def test_jacobian_reuse_is_petscs_lag():
+    """-ep_snes_lag_jacobian 10 with ..._persists, applied by the solver (PETSc's own lag
+    set to 1), gives what PETSc's lag gives, bit for bit: the same Newton and Krylov counts
+    and the same state.  The Jacobian is rebuilt at every 10th Newton iteration, and PETSc
+    sets the preconditioner up exactly then: an untouched matrix keeps it (PCSetUp events
+    per rebuild as in a run that rebuilds at every iteration)."""
+    from petsc4py import PETSc
+
+    PETSc.Log.begin()
+    mesh = _slab()
+    event = PETSc.Log.Event("PCSetUp")
+    runs = {}
+    for mode, lag in (("solver", "10"), ("petsc", "1"), ("every", "1")):
+        ep = _stimulated(mesh, ep_snes_lag_jacobian=lag)
+        snes = ep.ts.getSNES()
+        assert snes_get_lag_jacobian(snes) == 1
+        if mode == "petsc":
+            snes_set_lag_jacobian(snes, 10, persists=True)
+        before = event.getPerfInfo()["count"]
+        ep.run(0.9, 0.03)
+        runs[mode] = (ep.owned_state().copy(), list(ep.newton_its), list(ep.ksp_its),
+                      ep.jacobian_builds, event.getPerfInfo()["count"] - before)
+        if mode != "petsc":
+            assert snes_get_lag_jacobian(snes) == 1
+    (sa, na, ka, ba, pa), (sb, nb, kb, bb, pb) = runs["solver"], runs["petsc"]
+    assert na == nb and ka == kb and ba == bb and pa == pb
+    assert MPI.COMM_WORLD.allreduce(bool(np.array_equal(sa, sb)), op=MPI.LAND)
+    total = sum(na)
+    assert total > 20 and ba == (total + 9) // 10
+    _, ne, _, be, pe = runs["every"]
+    assert be == sum(ne) > ba and pe % be == 0 and pa == ba * (pe // be)
+
+
+@pytest.mark.parallel
+def test_new_deformation_and_refresh_rebuild_at_the_next_newton_iteration():
+    """From the post-step hook, as the coupled solver calls them: set_deformation after
+    step 4 and refresh_jacobian after step 8 each make the next step rebuild the Jacobian,
+    which the lag (10 across steps) would not have done."""
+    mesh = _slab()
+    builds = {}
+    for forced in (False, True):
+        ep = _stimulated(mesh)
+        after = []
+
+        def observe(solver, t, _forced=forced, _after=after):
+            _after.append(solver.jacobian_builds)
+            if _forced and len(_after) == 4:
+                solver.set_deformation(_smooth_deformation(mesh, 4))
+            if _forced and len(_after) == 8:
+                solver.refresh_jacobian()
+
+        ep.run(12 * 0.03, 0.03, observe)
+        assert all(n >= 1 for n in ep.newton_its)
+        builds[forced] = np.diff([0] + after)
+    extra = builds[True] - builds[False]
+    assert builds[False][4] == 0 and builds[False][8] == 0
+    assert extra[4] == 1 and extra[8] == 1 and extra[:4].sum() == 0
+
+
+@pytest.mark.parallel
+@pytest.mark.parametrize("k", [10, 12])
+def test_restart_from_a_checkpoint_continues_bit_for_bit(k, shared_tmp):
+    """24 steps in one go against k steps, checkpoint_state (through a checkpoint file), a
+    fresh solver given the deformation of that moment, restore_state and the remaining
+    steps: the same state, bit for bit.  The EP experiments' settings (the Jacobian lagged
+    over 10 Newton iterations across steps), F per Gauss point replaced every 5 steps with
+    a Jacobian refresh, as the coupled solver does (k = 10: a rebuild pending at the
+    checkpoint)."""
+    from plexem.io.checkpoint import read_checkpoint, write_checkpoint
+
+    mesh = _slab()
+    steps, dt = 24, 0.03
+
+    def hook(start, stop=None):
+        count = [start]
+
+        def observe(solver, t):
+            count[0] += 1
+            if count[0] % 5 == 0:
+                solver.set_deformation(_smooth_deformation(mesh, count[0]))
+                solver.refresh_jacobian()
+            return count[0] == stop
+        return observe
+
+    whole = _stimulated(mesh)
+    whole.run(steps * dt, dt, hook(0))
+    first = _stimulated(mesh)
+    t_k = first.run(steps * dt, dt, hook(0, stop=k))
+    state = first.checkpoint_state()
+    write_checkpoint(shared_tmp, mesh, k, t_k, vertex=state["vertex"], data=state["data"])
+    ck = read_checkpoint(shared_tmp, mesh)
+    second = _stimulated(mesh)
+    second.set_deformation(_smooth_deformation(mesh, 5 * (k // 5)))
+    second.restore_state({"vertex": ck.vertex, "data": ck.data})
+    second.run(steps * dt, dt, hook(k), t0=ck.time)
+    assert whole.newton_its == first.newton_its + second.newton_its
+    assert whole.ksp_its == first.ksp_its + second.ksp_its
+    comm = MPI.COMM_WORLD
+    assert comm.allreduce(float(np.abs(whole.owned_state()[:, 0]).max(initial=0)),
+                          op=MPI.MAX) > 0.5
+    assert comm.allreduce(bool(np.array_equal(whole.owned_state(), second.owned_state())),
+                          op=MPI.LAND)
 
 
 @pytest.mark.parallel

@@ -51,18 +51,26 @@ t_n + dt, against TSGetTime = t_n) and return zeros: the step is bitwise unchang
 (tests/test_ep.py) and costs two evaluations less.  Newton starts from the explicit Euler
 predictor U_n + dt G(t_n, U_n) (ars111; -ep_initial_guess previous keeps PETSc's U_n).
 
-Reusing the Jacobian and preconditioner between Newton iterations and steps is PETSc's
--ep_snes_lag_jacobian / -ep_snes_lag_preconditioner (with ..._persists); the residual is
-always exact, so the |F|_inf test stays honest.  A lagged Jacobian is rebuilt by ``run``
-when dt or the deformation changes.
+Jacobian reuse.  The solver, not PETSc, decides when the I-Jacobian (and with it the
+preconditioner) is rebuilt, so that the decision is part of its state (checkpoint_state):
+it reads -ep_snes_lag_jacobian N and -ep_snes_lag_jacobian_persists, sets PETSc's own lag
+to 1, and rebuilds in the I-Jacobian callback at every N-th Newton iteration (counted
+across steps with ..._persists, else from the first iteration of each step; N = -1 or -2:
+only when forced), and whenever forced: by ``refresh_jacobian``, by a new deformation
+(``set_deformation``), by a new dt in ``run``.  Otherwise the callback leaves the matrix
+untouched, and PETSc's PCSetUp, seeing an unchanged matrix state, keeps the preconditioner.
+The residual is always exact, so the |F|_inf test stays honest.
 
 Options (prefix ep_, plus PETSc's own -ep_ts_*, -ep_snes_*, -ep_ksp_*, -ep_pc_*):
   -ep_mass consistent|lumped       mass of v in the I-function
   -ep_snes_linf_atol 1e-7          Newton stops when |F|_inf < atol (the paper's test); 0
                                    leaves PETSc's default tests
+  -ep_snes_lag_jacobian N, -ep_snes_lag_jacobian_persists   Jacobian reuse (above)
   -ep_initial_guess explicit|previous   Newton's start (ars111): predictor or U_n
   -ep_jacobian_assembly compiled|generic  how J_v is assembled (consistent mass)
 """
+
+import ctypes
 
 import numba
 import numpy as np
@@ -73,7 +81,7 @@ from plexem.fem.assembly import Aux, Form
 from plexem.fem.reference import XI_NODES, gauss_1d
 from plexem.fem.space import Field, FunctionSpace
 from plexem.fem.standard import mass_first_jacobian, unit_source_first
-from plexem.petsc import CSRArrays, aij_blocks, init, register_imex_euler
+from plexem.petsc import CSRArrays, aij_blocks, init, int_ctype, libpetsc, register_imex_euler
 from plexem.physics import monodomain
 from plexem.physics.cell_model import KARMA_ACTIVATION
 from plexem.physics.diffusion import (
@@ -98,6 +106,26 @@ CONSISTENT_MASS_TYPES = ("ars111", "1bee", "l2", "ars122")
 def parameter_values(pset):
     """{name: value} of a ParameterSet from its -<prefix><name> options."""
     return {n: options.get_real(pset.prefix + n, pset.defaults[n]) for n in pset.names}
+
+
+def _petsc_call(name, *args):
+    err = getattr(libpetsc(), name)(*args)
+    if err:
+        raise RuntimeError(f"{name} failed with PETSc error {err}")
+
+
+def snes_set_lag_jacobian(snes, lag, persists=False):
+    """SNESSetLagJacobian and SNESSetLagJacobianPersists (petsc4py 3.18 wraps neither)."""
+    handle = ctypes.c_void_p(snes.handle)
+    _petsc_call("SNESSetLagJacobian", handle, int_ctype()(lag))
+    _petsc_call("SNESSetLagJacobianPersists", handle, ctypes.c_int(1 if persists else 0))
+
+
+def snes_get_lag_jacobian(snes):
+    """SNESGetLagJacobian."""
+    lag = int_ctype()(0)
+    _petsc_call("SNESGetLagJacobian", ctypes.c_void_p(snes.handle), ctypes.byref(lag))
+    return int(lag.value)
 
 
 # -- compiled loops ---------------------------------------------------------------------------
@@ -459,7 +487,16 @@ class EPSolver:
         self.state.getArray().reshape(-1, self.nstates)[:] = self.model.initial_state()
         self.newton_its = []
         self.ksp_its = []
+        # Jacobian reuse (module doc): whether one was built, at which v (owned values),
+        # shift and run dt, how many Newton iterations used it, and a pending rebuild.
+        self._jacobian_built = False
+        self._jacobian_v = np.zeros(len(self.owned_vertices))
+        self._jacobian_shift = 0.0
         self._jacobian_dt = None
+        self._jacobian_age = 0
+        self._jacobian_refresh = False
+        self.jacobian_builds = 0
+        self._run_dt = None
 
     # -- set-up -----------------------------------------------------------------------------
     def _build_aux(self, fibres, deformation):
@@ -503,8 +540,9 @@ class EPSolver:
 
     def set_deformation(self, F):
         """Use deformation gradients F (the shape given at construction: ncells x 9 or
-        ncells x nq x 9) from now on: K0 and the per-point tensors are recomputed (a lagged
-        Jacobian is rebuilt by the next ``run``)."""
+        ncells x nq x 9) from now on: K0 and the per-point tensors are recomputed and the
+        next Newton iteration rebuilds the Jacobian (also in the middle of a run, e.g. from
+        the post-step hook)."""
         F = np.asarray(F, dtype=float)
         shape = self.aux.point.shape if self._deformation_per_point else \
             (self.mesh.num_cells, 9)
@@ -516,7 +554,12 @@ class EPSolver:
         else:
             self.aux.cell[:, -9:] = F
         self._build_stiffness()
-        self._jacobian_dt = -1.0  # a lagged Jacobian is rebuilt by the next run()
+        self._jacobian_refresh = True
+
+    def refresh_jacobian(self):
+        """Rebuild the I-Jacobian (and so the preconditioner) at the next Newton iteration,
+        whatever the lag."""
+        self._jacobian_refresh = True
 
     def _owned_layout(self):
         """Owned vertices in the order of the global Vec's state tuples, the local offsets of
@@ -684,6 +727,13 @@ class EPSolver:
         ts.setRHSFunction(self._rhs, self._g)
         ts.setFromOptions()
         snes = ts.getSNES()
+        # The lag is applied by _ijacobian (module doc); PETSc calls it at every iteration.
+        self.lag_jacobian = options.get_int(p + "snes_lag_jacobian", 1)
+        if self.lag_jacobian == 0 or self.lag_jacobian < -2:
+            raise options.OptionError(f"-{p}snes_lag_jacobian {self.lag_jacobian}: must be "
+                                      f"-2, -1 or positive")
+        self.lag_jacobian_persists = options.get_bool(p + "snes_lag_jacobian_persists", False)
+        snes_set_lag_jacobian(snes, 1, False)
         if self.linf_atol > 0:
             snes.setConvergenceTest(self._converged)
         if self._predict:
@@ -748,11 +798,33 @@ class EPSolver:
                 self.inv_lumped_mass.getArray(readonly=True)
         EVENTS["EPIFunction"].end()
 
+    def _jacobian_due(self, ts):
+        """Whether this Newton iteration rebuilds the Jacobian (module doc, Jacobian reuse)."""
+        if not self._jacobian_built or self._jacobian_refresh:
+            return True
+        lag = self.lag_jacobian
+        if lag < 0:
+            return False
+        if not self.lag_jacobian_persists and ts.getSNES().getIterationNumber() == 0:
+            return True
+        return self._jacobian_age >= lag
+
     def _ijacobian(self, ts, t, u, udot, shift, jmat, pmat):
+        if self._stepping and not self._jacobian_due(ts):
+            # Untouched matrix: PETSc sees its state unchanged and keeps the preconditioner.
+            self._jacobian_age += 1
+            return
         EVENTS["EPIJacobian"].begin()
         self._assemble_jacobian(u, shift, pmat)
         if jmat != pmat:
             jmat.assemble()
+        self._jacobian_v[:] = u.getArray(readonly=True).reshape(-1, self.nstates)[:, 0]
+        self._jacobian_built = True
+        self._jacobian_shift = float(shift)
+        self._jacobian_dt = self._run_dt if self._stepping else None
+        self._jacobian_age = 1
+        self._jacobian_refresh = False
+        self.jacobian_builds += 1
         EVENTS["EPIJacobian"].end()
 
     def _assemble_jacobian(self, u, shift, mat):
@@ -770,7 +842,6 @@ class EPSolver:
                 self._local_v_rows, shift * self.lumped_mass.getArray(readonly=True)))
             self.jv.diagonalScale(L=self.inv_lumped_mass)
         self._expand(shift, mat)
-        self._jacobian_dt = 1.0 / shift
 
     # -- compiled assembly: element matrices straight into the CSR values ----------------------
     def _blocks(self, mat):
@@ -944,18 +1015,17 @@ class EPSolver:
         """Advance the state from t0 to t_end with steps dt, calling observe(solver, t)
         after every step (return True from it to stop early).  Returns the final time.
 
-        With a lagged Jacobian (-ep_snes_lag_jacobian > 1 or -1 with ..._persists) the
-        Jacobian is rebuilt here, at the backward Euler shift 1/dt, when dt or the
-        deformation changed since it was built."""
+        A Jacobian built in a run with another dt (or outside a run) is rebuilt at the first
+        Newton iteration."""
         if not dt > 0:
             raise options.OptionError(f"the EP time step must be positive, got dt = {dt}")
         if not t_end > t0:
             raise options.OptionError(f"the end time {t_end} must exceed the start time {t0}")
         ts = self.ts
         snes = ts.getSNES()
-        lag = PETSc.Options().getInt(self.prefix + "snes_lag_jacobian", 1)
-        if lag != 1 and self._jacobian_dt is not None and self._jacobian_dt != dt:
-            self._ijacobian(ts, t0, self.state, None, 1.0 / dt, self.jacobian, self.jacobian)
+        if self._jacobian_built and self._jacobian_dt != dt:
+            self._jacobian_refresh = True
+        self._run_dt = dt
         ts.setTime(t0)
         ts.setTimeStep(dt)
         ts.setMaxTime(t_end)
@@ -999,6 +1069,58 @@ class EPSolver:
                                       f"{ts.getStepNumber()}, t = {ts.getTime():.6g} ms")
         if self._observe is not None and self._observe(self, ts.getTime()):
             ts.setConvergedReason(PETSc.TS.ConvergedReason.CONVERGED_USER)
+
+    # -- checkpoints ------------------------------------------------------------------------
+    def checkpoint_state(self):
+        """Everything that changes the results from here on: {"vertex": {name: (nverts x k)
+        local array}, "data": {name: small array}} with the state ("state", nstates
+        columns), the v at which the current Jacobian was built ("jacobian_v"; J depends on
+        no other state variable), and its shift, run dt, age in Newton iterations and a
+        pending rebuild ("jacobian": built, shift, dt (NaN: none), age, refresh)."""
+        dt = np.nan if self._jacobian_dt is None else self._jacobian_dt
+        return {
+            "vertex": {"state": self.local_fields(),
+                       "jacobian_v": self._vertex_values(self._jacobian_v)[:, None]},
+            "data": {"jacobian": np.array([float(self._jacobian_built), self._jacobian_shift,
+                                           dt, float(self._jacobian_age),
+                                           float(self._jacobian_refresh)])},
+        }
+
+    def restore_state(self, state):
+        """Continue from ``checkpoint_state``'s dict: the state, and the Jacobian rebuilt at
+        the saved v and shift with the deformation the solver holds now (set it first), with
+        its age and pending rebuild, so that the run continues bit for bit."""
+        vertex, data = state["vertex"], state["data"]
+        fields = np.asarray(vertex["state"], dtype=float).reshape(self.mesh.num_vertices, -1)
+        if fields.shape[1] != self.nstates:
+            raise ValueError(f"restore_state: {fields.shape[1]} state columns, the model "
+                             f"has {self.nstates}")
+        self.set_state(*fields.T)
+        built, shift, dt, age, refresh = np.asarray(data["jacobian"], dtype=float).ravel()
+        self._jacobian_built = bool(built)
+        self._jacobian_v[:] = np.asarray(vertex["jacobian_v"], dtype=float).reshape(
+            self.mesh.num_vertices, -1)[self.owned_vertices, 0]
+        if self._jacobian_built:
+            u = self.state.duplicate()
+            u.zeroEntries()
+            u.getArray().reshape(-1, self.nstates)[:, 0] = self._jacobian_v
+            self._assemble_jacobian(u, shift, self.jacobian)
+            u.destroy()
+            self.jacobian_builds += 1
+        self._jacobian_shift = float(shift)
+        self._jacobian_dt = None if np.isnan(dt) else float(dt)
+        self._jacobian_age = int(age)
+        self._jacobian_refresh = bool(refresh)
+
+    def _vertex_values(self, owned_values):
+        """A value per local vertex (ghosts from their owners) from one per owned vertex."""
+        g = self.vspace.create_global_vec()
+        g.getArray()[:] = owned_values
+        loc = self.vspace.global_to_local(g)
+        out = loc.getArray(readonly=True)[self._vertex_vdof].copy()
+        loc.destroy()
+        g.destroy()
+        return out
 
     # -- fields -----------------------------------------------------------------------------
     def set_state(self, v=None, n=None, xi=None, *more):
