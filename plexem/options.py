@@ -18,7 +18,7 @@ solver only after another one has solved registers that solver's prefix first.
 
 import ctypes
 
-from plexem.petsc import _check, init, int_ctype, libpetsc
+from plexem.petsc import check_error, init, int_ctype, libpetsc
 
 PETSc = init()
 
@@ -128,7 +128,7 @@ def unused_options():
     values = ctypes.POINTER(ctypes.c_char_p)()
     err = lib.PetscOptionsLeftGet(None, ctypes.byref(n), ctypes.byref(names),
                                   ctypes.byref(values))
-    _check(err, "PetscOptionsLeftGet")
+    check_error(err, "PetscOptionsLeftGet")
     out = [names[i].decode() for i in range(n.value)]
     lib.PetscOptionsLeftRestore(None, ctypes.byref(n), ctypes.byref(names),
                                 ctypes.byref(values))

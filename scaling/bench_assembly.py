@@ -74,7 +74,7 @@ from plexem.fem.codegen import specialise  # noqa: E402
 from plexem.fem.space import Field, FunctionSpace  # noqa: E402
 from plexem.fem.standard import laplace_jacobian  # noqa: E402
 from plexem.mesh.build import create_box  # noqa: E402
-from plexem.petsc import _libpetsc_path  # noqa: E402
+from plexem.petsc import libpetsc_path  # noqa: E402
 
 try:  # plexem's direct-CSR re-assembly (to report which path Form.assemble_jacobian took)
     from plexem.fem.assembly import _CSRMaps  # noqa: E402
@@ -231,7 +231,7 @@ class CooBinding:
     """MatSetPreallocationCOOLocal and MatSetValuesCOO through ctypes (PETSc 3.18)."""
 
     def __init__(self):
-        lib = ctypes.CDLL(_libpetsc_path())
+        lib = ctypes.CDLL(libpetsc_path())
         self.prealloc = lib.MatSetPreallocationCOOLocal
         self.prealloc.argtypes = [ctypes.c_void_p, ctypes.c_int64, ctypes.c_void_p,
                                   ctypes.c_void_p]

@@ -10,7 +10,7 @@ from helpers import petsc_options
 from mpi4py import MPI
 
 from plexem.mesh.build import create_box
-from plexem.mesh.core import MeshError, stratum
+from plexem.mesh.core import MeshError
 from plexem.mesh.ellipsoid import (
     ELLIPSOID_LABELS,
     GENERATOR,
@@ -26,6 +26,7 @@ from plexem.mesh.identity import coordinate_checksum
 from plexem.mesh.options import mesh_from_options
 from plexem.mesh.quality import cell_quality, quality_report
 from plexem.options import OptionError
+from plexem.petsc.plex import stratum
 
 COMM = MPI.COMM_WORLD
 
@@ -42,9 +43,7 @@ def benchmark():
 
 def label_coordinates(mesh, name):
     """Coordinates of all vertices of the faces of label ``name``, gathered on every rank."""
-    from plexem.mesh import _bulk
-
-    verts = _bulk.closure_vertex_set(mesh.dm, stratum(mesh.dm, name)) - mesh.vstart
+    verts = mesh.label_vertices(name)
     return np.vstack(COMM.allgather(mesh.coordinates[verts].reshape(-1, 3)))
 
 

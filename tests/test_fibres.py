@@ -9,11 +9,11 @@ import pytest
 from helpers import petsc_options, run_plexem, summary
 from mpi4py import MPI
 
-from plexem.mesh import _bulk
 from plexem.mesh.build import create_box, label_points
-from plexem.mesh.core import MeshError, stratum
+from plexem.mesh.core import MeshError
 from plexem.mesh.ellipsoid import create_ellipsoid, preset
 from plexem.options import OptionError
+from plexem.petsc.plex import stratum
 from plexem.physics.fibres import fibre_angle, helix_angle, rule_based_frame, rule_based_frames
 from plexem.solvers.fibres import (
     compute_fibres,
@@ -87,7 +87,7 @@ def fibres(ventricle):
 
 
 def label_vertices(mesh, name):
-    return _bulk.closure_vertex_set(mesh.dm, stratum(mesh.dm, name)) - mesh.vstart
+    return mesh.label_vertices(name)
 
 
 @pytest.mark.parallel

@@ -17,7 +17,7 @@ from mpi4py import MPI
 from plexem.fem.geometry import cell_geometry, face_geometry
 from plexem.fem.reference import HEX_FACE_AXIS, Quadrature
 from plexem.mesh.build import face_centroids
-from plexem.mesh.core import MeshError, stratum
+from plexem.mesh.core import MeshError
 from plexem.mesh.identity import coordinate_checksum, mesh_identity
 from plexem.mesh.importer import read_mesh
 from plexem.mesh.quality import cell_quality
@@ -32,6 +32,7 @@ from plexem.mesh.ring import (
     ring_generator,
 )
 from plexem.petsc import init
+from plexem.petsc.plex import stratum
 
 PETSc = init()
 

@@ -1,4 +1,4 @@
-"""The compiled set-up path (plexem.mesh._bulk, plexem.mesh._interpolate) against the
+"""The compiled set-up path (plexem.petsc.plex, plexem.mesh._interpolate) against the
 straightforward per-point petsc4py loops it replaced, written out here as references.
 
 Everything must agree exactly: the interpolated DMPlex with PETSc's own DMPlexInterpolate,
@@ -15,11 +15,13 @@ from petsc4py import PETSc
 
 from plexem.fem.reference import HEX_FACES, PETSC_TO_VTK_HEX
 from plexem.fem.space import DirichletBC, Field, FunctionSpace
-from plexem.mesh import _bulk, build
+from plexem.mesh import build
 from plexem.mesh.build import create_box, dm_from_cells, face_centroids, label_points
-from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError, stratum
+from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError
 from plexem.mesh.importer import _read_file
 from plexem.mesh.ring import RING_FACE_NAMES, create_ring
+from plexem.petsc import plex
+from plexem.petsc.plex import stratum
 
 pytestmark = pytest.mark.parallel
 
@@ -302,8 +304,8 @@ def test_cell_vertices_of_scrambled_cells(mirror):
     dm = dm_from_cells(hexes, coords, PETSc.COMM_SELF)
     cstart, cend = dm.getHeightStratum(0)
     vstart, vend = dm.getDepthStratum(0)
-    fast = _bulk.hex_closure_vertices(dm)
-    closure, counts = _bulk.closure_in_range(dm, np.arange(cstart, cend), vstart, vend, 8)
+    fast = plex.hex_closure_vertices(dm)
+    closure, counts = plex.closure_in_range(dm, np.arange(cstart, cend), vstart, vend, 8)
     assert (counts == 8).all()
     np.testing.assert_array_equal(fast, closure)
     faces = np.concatenate([dm.getConeOrientation(c) for c in range(cstart, cend)])

@@ -117,8 +117,6 @@ def _write_fields(output_dir, mesh, fibres):
 def _plot(path, mesh, fibres, depth, helix, comm):
     """Fibres on the equatorial cut (cells within half a cell of the plane) and on the
     epicardium (its vertices), coloured by theta(phi), and the transmural helix profile."""
-    from plexem.mesh import _bulk
-    from plexem.mesh.core import stratum
     from plexem.physics.fibres import fibre_angle
 
     shell = mesh.shell
@@ -128,7 +126,7 @@ def _plot(path, mesh, fibres, depth, helix, comm):
     cut = np.abs(cent[:, 2] - z_eq) < 0.5 * shell.size
     if shell.base <= 0.0:  # the cut is the base plane: the cells next to it
         cut = cent[:, 2] > z_eq - shell.size
-    epi = _bulk.closure_vertex_set(mesh.dm, stratum(mesh.dm, "epi")) - mesh.vstart
+    epi = mesh.label_vertices("epi")
     epi = epi[mesh.vertex_owned[epi]]
     theta = np.degrees(np.vectorize(fibre_angle)(fibres.potential.phi_cell, fibres.theta_endo,
                                                  fibres.theta_epi))

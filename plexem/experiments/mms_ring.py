@@ -51,9 +51,9 @@ from plexem.fem.assembly import Aux, Form, integrate
 from plexem.fem.codegen import specialise
 from plexem.io.summary import write_summary
 from plexem.mesh.build import face_centroids, label_points
-from plexem.mesh.core import stratum
 from plexem.mesh.identity import mesh_identity
 from plexem.mesh.options import mesh_from_options
+from plexem.petsc.plex import stratum
 from plexem.physics import hyperelasticity as he
 from plexem.physics import mechanics_mms as mms
 from plexem.physics.templates import mms_kernels

@@ -29,8 +29,8 @@ of the Cartesian problem are P^T m (plexem.fem.space.FunctionSpace.local_to_glob
 import numpy as np
 
 from plexem.fem.reference import HEX_FACES
-from plexem.mesh.core import sum_over_ranks
 from plexem.petsc import init
+from plexem.petsc.plex import sum_over_ranks
 
 PETSc = init()
 

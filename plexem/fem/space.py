@@ -20,9 +20,8 @@ from mpi4py import MPI
 from plexem.fem import frames as fr
 from plexem.fem.ordering import point_permutation
 from plexem.fem.reference import Quadrature
-from plexem.mesh import _bulk
-from plexem.mesh.core import set_local_section, stratum
-from plexem.petsc import dm_mat_type, init
+from plexem.petsc import dm_mat_type, init, plex
+from plexem.petsc.plex import set_local_section, stratum
 
 PETSc = init()
 
@@ -123,7 +122,7 @@ class FunctionSpace:
         """Local vertex points (sorted) in the closure of the faces of ``bc.label``."""
         mesh = self.mesh
         mesh.require_label(bc.label, "boundary label")
-        return _bulk.closure_vertex_set(mesh.dm, stratum(mesh.dm, bc.label))
+        return plex.closure_vertex_set(mesh.dm, stratum(mesh.dm, bc.label))
 
     def _constrained(self):
         """{field index: (nverts x ncomp) bool array of the constrained components at each
@@ -262,8 +261,8 @@ class FunctionSpace:
         for i, f in enumerate(self.fields):
             start, end = ((mesh.vstart, mesh.vend) if f.family == "Q1"
                           else (mesh.cstart, mesh.cend))
-            _bulk.set_dofs(sec, start, end, f.ncomp, add=True)
-            _bulk.set_dofs(sec, start, end, f.ncomp, field=i)
+            plex.set_dofs(sec, start, end, f.ncomp, add=True)
+            plex.set_dofs(sec, start, end, f.ncomp, field=i)
         if perm is not None:
             sec.setPermutation(perm)
         verts = np.arange(mesh.vstart, mesh.vend)
@@ -271,18 +270,18 @@ class FunctionSpace:
         # field (Section.addConstraintDof / setFieldConstraintDof).
         for fi, mask in masks.items():
             ndof = mask.sum(axis=1)
-            _bulk.add_constraint_dofs(sec, verts, ndof)
-            _bulk.add_constraint_dofs(sec, verts, ndof, field=fi)
+            plex.add_constraint_dofs(sec, verts, ndof)
+            plex.add_constraint_dofs(sec, verts, ndof, field=fi)
         sec.setUp()
         # Constraint indices: the field's components, and their sorted positions among the
         # point's dofs (field offset - point offset + component).
         rows, dofs = [], []
-        base = _bulk.range_offsets(sec, mesh.vstart, mesh.vend) if masks else None
+        base = plex.range_offsets(sec, mesh.vstart, mesh.vend) if masks else None
         for fi, mask in masks.items():
             v, c = np.nonzero(mask)  # by vertex, components ascending
             offsets = np.concatenate([[0], np.cumsum(mask.sum(axis=1))])
-            _bulk.set_constraint_indices(sec, verts, offsets, c, field=fi)
-            foff = _bulk.range_offsets(sec, mesh.vstart, mesh.vend, field=fi)
+            plex.set_constraint_indices(sec, verts, offsets, c, field=fi)
+            foff = plex.range_offsets(sec, mesh.vstart, mesh.vend, field=fi)
             rows.append(v)
             dofs.append(foff[v] - base[v] + c)
         if masks:
@@ -290,7 +289,7 @@ class FunctionSpace:
             order = np.lexsort((dofs, rows))
             counts = np.bincount(rows, minlength=mesh.num_vertices)
             offsets = np.concatenate([[0], np.cumsum(counts)])
-            _bulk.set_constraint_indices(sec, verts, offsets, dofs[order])
+            plex.set_constraint_indices(sec, verts, offsets, dofs[order])
         return sec
 
     def _build_cell_dofs(self):
@@ -299,12 +298,12 @@ class FunctionSpace:
         cols = []
         for i, f in enumerate(self.fields):
             if f.family == "Q1":
-                voff = _bulk.range_offsets(sec, mesh.vstart, mesh.vend, field=i).astype(np.int64)
+                voff = plex.range_offsets(sec, mesh.vstart, mesh.vend, field=i).astype(np.int64)
                 node = voff[mesh.cell_vertices]  # ncells x 8
                 cols.append((node[:, :, None] + np.arange(f.ncomp)[None, None, :])
                             .reshape(mesh.num_cells, 8 * f.ncomp))
             else:
-                coff = _bulk.range_offsets(sec, mesh.cstart, mesh.cend, field=i).astype(np.int64)
+                coff = plex.range_offsets(sec, mesh.cstart, mesh.cend, field=i).astype(np.int64)
                 cols.append(coff[:, None] + np.arange(f.ncomp)[None, :])
         self.cell_dofs = np.ascontiguousarray(np.hstack(cols), dtype=PETSc.IntType)
         self.dofs_per_cell = self.cell_dofs.shape[1]
@@ -326,7 +325,7 @@ class FunctionSpace:
             verts = verts[keep]
             self._conditions[k] = self._conditions[k][:3] + (self._conditions[k][3], keep)
             comps = np.asarray(comps, dtype=np.int64)
-            off = _bulk.range_offsets(self.section, mesh.vstart, mesh.vend,
+            off = plex.range_offsets(self.section, mesh.vstart, mesh.vend,
                                       field=fi).astype(np.int64)[verts]
             # Vertex by vertex, each vertex's components in the condition's order.
             idx.append((off[:, None] + comps[None, :]).ravel())
@@ -559,7 +558,7 @@ class FunctionSpace:
         f = self.fields[i]
         mesh = self.mesh
         start, end = (mesh.vstart, mesh.vend) if f.family == "Q1" else (mesh.cstart, mesh.cend)
-        return _bulk.range_offsets(self.section, start, end, field=i).astype(np.int64)
+        return plex.range_offsets(self.section, start, end, field=i).astype(np.int64)
 
     def field_array(self, lvec, name):
         """Values of field ``name`` from a local Vec: (nverts or ncells) x ncomp."""

@@ -4,7 +4,7 @@ DMPlexInterpolate numbers and orients them, computed in compiled loops.
 DMPlexCreateFromCellListPetsc(interpolate=True) spends almost all its time in
 DMPlexInterpolate: about 25 us per hexahedron (7 s for a 64^3 box, half a minute for
 100^3).  This module computes the same DAG in about 1 us per hexahedron, and
-plexem.mesh._bulk.build_hex_plex hands it to PETSc.  PETSc's algorithm
+plexem.petsc.plex.build_hex_plex hands it to PETSc.  PETSc's algorithm
 (src/dm/impls/plex/plexinterpolate.c, DMPlexInterpolateFaces_Internal), run twice:
 
 1. faces: cells in order, each cell's six faces in DMPlexGetRawFaces_Internal order; a

@@ -7,10 +7,10 @@ there, then distributed by a graph partitioner chosen from PETSc's options
 
 import numpy as np
 
-from plexem.mesh import _bulk
 from plexem.mesh._interpolate import interpolate_hexes
-from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError, stratum
-from plexem.petsc import init
+from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError
+from plexem.petsc import init, plex
+from plexem.petsc.plex import stratum
 
 PETSc = init()
 
@@ -49,7 +49,7 @@ def face_centroids(dm, faces):
     vstart, vend = dm.getDepthStratum(0)
     csec = dm.getCoordinateSection()
     carr = dm.getCoordinatesLocal().getArray(readonly=True)
-    verts, counts = _bulk.closure_in_range(dm, faces, vstart, vend, 4)
+    verts, counts = plex.closure_in_range(dm, faces, vstart, vend, 4)
     if (counts != 4).any():  # not all quadrilaterals (never in a hexahedral mesh)
         out = np.empty((len(faces), 3))
         for k, f in enumerate(faces):
@@ -58,7 +58,7 @@ def face_centroids(dm, faces):
             out[k] = np.mean([carr[csec.getOffset(v):csec.getOffset(v) + 3] for v in vs],
                              axis=0)
         return out
-    offs = _bulk.section_offsets(csec, verts.ravel()).astype(np.int64)
+    offs = plex.section_offsets(csec, verts.ravel()).astype(np.int64)
     x = carr[offs[:, None] + np.arange(3)[None, :]].reshape(len(faces), 4, 3)
     # Summed in closure order, as np.mean over the list of the vertex coordinates did.
     return x.mean(axis=1)
@@ -163,4 +163,4 @@ def dm_from_cells(vtk_cells, coords, comm):
         return PETSc.DMPlex().createFromCellList(3, cells, coords, interpolate=True, comm=comm)
     dm = PETSc.DMPlex().create(comm=comm)
     dm.setDimension(3)
-    return _bulk.build_hex_plex(dm, dag, coords)
+    return plex.build_hex_plex(dm, dag, coords)

@@ -14,8 +14,8 @@ Conventions (every other module relies on them):
 import numpy as np
 
 from plexem.fem.reference import HEX_FACES, PETSC_TO_VTK_HEX
-from plexem.mesh import _bulk
-from plexem.petsc import init
+from plexem.petsc import init, plex
+from plexem.petsc.plex import stratum, sum_over_ranks
 
 PETSc = init()
 
@@ -27,64 +27,15 @@ class MeshError(ValueError):
     """Bad mesh input: a message naming the file, label or cell and what was expected."""
 
 
-def set_local_section(dm, section):
-    """DMSetLocalSection under its current name (petsc4py < 3.19 calls it setSection)."""
-    setter = getattr(dm, "setLocalSection", None) or dm.setSection
-    setter(section)
-
-
-def get_local_section(dm):
-    getter = getattr(dm, "getLocalSection", None) or dm.getSection
-    return getter()
-
-
-def sum_over_ranks(dm, pstart, pend, values):
-    """Sums of the per-point ``values`` ((pend - pstart) x k, or a vector) of the points
-    pstart..pend over the ranks that share each point: one DMLocalToGlobal (ADD) and back
-    through a point section of k dofs.  A new array; ``values`` itself on one rank."""
-    if dm.comm.size == 1:
-        return values
-    vals = np.asarray(values, dtype=float)
-    k = 1 if vals.ndim == 1 else vals.shape[1]
-    sec = PETSc.Section().create(comm=dm.comm)
-    sec.setChart(*dm.getChart())
-    _bulk.set_dofs(sec, pstart, pend, k)
-    sec.setUp()
-    pdm = dm.clone()
-    set_local_section(pdm, sec)
-    loc = pdm.createLocalVec()
-    offs = _bulk.range_offsets(sec, pstart, pend).astype(np.int64)
-    idx = offs if vals.ndim == 1 else offs[:, None] + np.arange(k)[None, :]
-    loc.getArray()[idx] = vals
-    glob = pdm.createGlobalVec()
-    glob.zeroEntries()
-    pdm.localToGlobal(loc, glob, addv=PETSc.InsertMode.ADD_VALUES)
-    pdm.globalToLocal(glob, loc, addv=PETSc.InsertMode.INSERT_VALUES)
-    out = loc.getArray(readonly=True)[idx].copy()
-    for obj in (loc, glob, pdm, sec):
-        obj.destroy()
-    return out
-
-
-def stratum(dm, name, value=1):
-    """Points of label ``name`` with ``value`` on this rank, as an int array (empty if none).
-
-    (An empty stratum's IS has no array: asking it for indices crashes petsc4py 3.18.)
-    """
-    if not dm.hasLabel(name) or dm.getStratumSize(name, value) == 0:
-        return np.zeros(0, dtype=np.int64)
-    return np.asarray(dm.getStratumIS(name, value).getIndices(), dtype=np.int64).copy()
-
-
 def _cell_vertices(dm):
     """Local vertices (ncells x 8, VTK order) of every cell, from its closure."""
     cstart, cend = dm.getHeightStratum(0)
     vstart, vend = dm.getDepthStratum(0)
     # Interpolated hexahedra (every plexem mesh): straight from the cones.  Otherwise
     # PETSc's closures, which also find the cells that are not hexahedra.
-    verts = _bulk.hex_closure_vertices(dm)
+    verts = plex.hex_closure_vertices(dm)
     if verts is None:
-        verts, counts = _bulk.closure_in_range(dm, np.arange(cstart, cend), vstart, vend, 8)
+        verts, counts = plex.closure_in_range(dm, np.arange(cstart, cend), vstart, vend, 8)
         bad = np.flatnonzero(counts != 8)
         if bad.size:
             raise MeshError(f"cell {bad[0]} has {counts[bad[0]]} vertices; plexem needs "
@@ -105,10 +56,10 @@ def _owned_numbering(dm, depth_or_height, is_height):
     pstart, pend = dm.getChart()
     sec = PETSc.Section().create(comm=dm.comm)
     sec.setChart(pstart, pend)
-    _bulk.set_dofs(sec, start, end, 1)
+    plex.set_dofs(sec, start, end, 1)
     sec.setUp()
     gsec = sec.createGlobalSection(dm.getPointSF())
-    offs = _bulk.range_offsets(gsec, start, end).astype(np.int64)
+    offs = plex.range_offsets(gsec, start, end).astype(np.int64)
     owned = offs >= 0
     # Ghost offsets are encoded as -(offset + 1).
     numbers = np.where(owned, offs, -(offs + 1))
@@ -140,7 +91,7 @@ class Mesh:
         self.cell_vertices = _cell_vertices(dm)
         csec = dm.getCoordinateSection()
         carr = dm.getCoordinatesLocal().getArray(readonly=True)
-        offs = _bulk.range_offsets(csec, self.vstart, self.vend).astype(np.int64)
+        offs = plex.range_offsets(csec, self.vstart, self.vend).astype(np.int64)
         self.coordinates = np.ascontiguousarray(
             carr[offs[:, None] + np.arange(3)[None, :]], dtype=np.float64)
         self.vertex_global, self.vertex_owned, self.num_global_vertices = _owned_numbering(
@@ -197,7 +148,7 @@ class Mesh:
         faces = faces[boundary]
         # The one local cell of each boundary face (support size 1 on this rank too).
         cells = self._face_cells(faces)
-        fverts, _ = _bulk.closure_in_range(dm, faces, self.vstart, self.vend, 4)
+        fverts, _ = plex.closure_in_range(dm, faces, self.vstart, self.vend, 4)
         fverts = np.sort(fverts - self.vstart, axis=1)
         # Local face k of cell c has the same vertex set: compare sorted vertex lists.
         cand = np.sort(self.cell_vertices[cells][:, HEX_FACES], axis=2)  # nfaces x 6 x 4
@@ -217,7 +168,7 @@ class Mesh:
 
     def _face_cells(self, faces):
         """First support cell (local index) of each of ``faces``."""
-        cells, _ = _bulk.closure_in_range(self.dm, faces, self.cstart, self.cend, 2,
+        cells, _ = plex.closure_in_range(self.dm, faces, self.cstart, self.cend, 2,
                                           star=True)
         return cells[:, 0] - self.cstart
 
@@ -231,10 +182,15 @@ class Mesh:
             return self._bmask
         dm = self.dm
         fstart, fend = dm.getHeightStratum(1)
-        sizes = _bulk.support_sizes(dm, fstart, fend).astype(float)
+        sizes = plex.support_sizes(dm, fstart, fend).astype(float)
         sizes = sum_over_ranks(dm, fstart, fend, sizes)
         self._bmask = sizes == 1
         return self._bmask
+
+    def label_vertices(self, name):
+        """Sorted local vertices (indices, not points) in the closure of the points of
+        label ``name`` on this rank (empty if it has none here)."""
+        return plex.closure_vertex_set(self.dm, stratum(self.dm, name)) - self.vstart
 
     def label_cells(self, name):
         """Local cells (int32 indices) carrying cell label ``name``."""

@@ -47,7 +47,7 @@ import os
 import numpy as np
 
 from plexem.fem.reference import HEX_FACES
-from plexem.mesh.core import MeshError, stratum
+from plexem.mesh.core import MeshError
 from plexem.mesh.importer import mesh_from_arrays
 from plexem.petsc import init
 
@@ -453,7 +453,7 @@ def cavity_volume(mesh, displacement=None):
     """
     x = mesh.coordinates if displacement is None else mesh.coordinates + np.asarray(
         displacement, dtype=float).reshape(mesh.coordinates.shape)
-    rim = np.intersect1d(_label_vertices(mesh, "endo"), _label_vertices(mesh, "base"))
+    rim = np.intersect1d(mesh.label_vertices("endo"), mesh.label_vertices("base"))
     owned = rim[mesh.vertex_owned[rim]]
     from mpi4py import MPI
 
@@ -479,10 +479,3 @@ def cavity_volume(mesh, displacement=None):
                            np.einsum("a,fai->fi", deta, quads))
             local += float(np.einsum("fi,fi->", p, nda))
     return -mesh.comm.allreduce(local) / 3.0
-
-
-def _label_vertices(mesh, lname):
-    """Sorted local vertex indices in the closure of the faces of label ``lname``."""
-    from plexem.mesh import _bulk
-
-    return _bulk.closure_vertex_set(mesh.dm, stratum(mesh.dm, lname)) - mesh.vstart

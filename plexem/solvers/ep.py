@@ -92,7 +92,7 @@ from plexem.physics.diffusion import (
     self_diffusion_slope,
 )
 from plexem.physics.diffusion import constants as diffusion_constants
-from plexem.solvers.nonlinear import SolverDivergedError, _reason_name
+from plexem.solvers.nonlinear import SolverDivergedError, snes_reason_name
 
 PETSc = init()
 
@@ -1045,7 +1045,7 @@ class EPSolver:
             hist = snes.getConvergenceHistory()[0] if snes.getConvergenceHistory() else []
             raise SolverDivergedError(
                 f"{self.prefix}ts failed at step {ts.getStepNumber()}, t = {ts.getTime():.6g} ms"
-                f" ({_ts_reason(reason)}); Newton: {_reason_name(snes.getConvergedReason())}"
+                f" ({_ts_reason(reason)}); Newton: {snes_reason_name(snes.getConvergedReason())}"
                 + (", residual norms " + ", ".join(f"{r:.3e}" for r in hist) if len(hist)
                    else ""))
         return ts.getTime()

@@ -48,9 +48,9 @@ from plexem.fem.geometry import det3, inv3, jacobian
 from plexem.fem.reference import HEX_FACE_AXIS, HEX_FACES, Quadrature, q1_basis
 from plexem.fem.space import DirichletBC, Field, FunctionSpace
 from plexem.fem.standard import laplace_jacobian, laplace_residual
-from plexem.mesh import _bulk
-from plexem.mesh.core import MeshError, set_local_section, stratum
-from plexem.petsc import init
+from plexem.mesh.core import MeshError
+from plexem.petsc import init, plex
+from plexem.petsc.plex import set_local_section, stratum
 from plexem.physics.fibres import rule_based_frames
 
 PETSc = init()
@@ -221,12 +221,12 @@ def cell_faces(mesh):
     """DMPlex face point of each local face (HEX_FACES order) of each cell: ncells x 6."""
     dm = mesh.dm
     fstart, fend = dm.getHeightStratum(1)
-    faces, counts = _bulk.closure_in_range(dm, np.arange(mesh.cstart, mesh.cend), fstart,
+    faces, counts = plex.closure_in_range(dm, np.arange(mesh.cstart, mesh.cend), fstart,
                                            fend, 6)
     if (counts != 6).any():
         raise MeshError(f"{mesh.name}: a cell without six faces (the mesh is not "
                         "interpolated hexahedra)")
-    fverts, _ = _bulk.closure_in_range(dm, faces.ravel(), mesh.vstart, mesh.vend, 4)
+    fverts, _ = plex.closure_in_range(dm, faces.ravel(), mesh.vstart, mesh.vend, 4)
     key = np.sort(fverts - mesh.vstart, axis=1).reshape(mesh.num_cells, 6, 4)
     local = np.sort(mesh.cell_vertices[:, HEX_FACES], axis=2)  # ncells x 6 x 4
     match = (local[:, :, None, :] == key[:, None, :, :]).all(axis=3)
@@ -238,7 +238,7 @@ def face_signs(mesh, faces):
     on every rank) points out of the cell, else -1: ncells x 6."""
     x = mesh.coordinates
     ufaces, inverse = np.unique(faces.ravel(), return_inverse=True)
-    fverts, _ = _bulk.closure_in_range(mesh.dm, ufaces, mesh.vstart, mesh.vend, 4)
+    fverts, _ = plex.closure_in_range(mesh.dm, ufaces, mesh.vstart, mesh.vend, 4)
     p = x[fverts - mesh.vstart]  # closure order runs around the quadrilateral
     face_area = np.cross(p[:, 2] - p[:, 0], p[:, 3] - p[:, 1])[inverse.ravel()]
     q = x[mesh.cell_vertices[:, HEX_FACES]].reshape(-1, 4, 3)  # outward cycle
@@ -334,16 +334,16 @@ def _mixed_section(mesh, base_faces):
     sec.setFieldName(1, "phi")
     sec.setChart(*dm.getChart())
     for field, (start, end) in enumerate(((fstart, fend), (mesh.cstart, mesh.cend))):
-        _bulk.set_dofs(sec, start, end, 1, add=True)
-        _bulk.set_dofs(sec, start, end, 1, field=field)
+        plex.set_dofs(sec, start, end, 1, add=True)
+        plex.set_dofs(sec, start, end, 1, field=field)
     ones = np.ones(len(base_faces), dtype=np.int64)
-    _bulk.add_constraint_dofs(sec, base_faces, ones)
-    _bulk.add_constraint_dofs(sec, base_faces, ones, field=0)
+    plex.add_constraint_dofs(sec, base_faces, ones)
+    plex.add_constraint_dofs(sec, base_faces, ones, field=0)
     sec.setUp()
     offsets = np.arange(len(base_faces) + 1, dtype=np.int64)
     zeros = np.zeros(len(base_faces), dtype=np.int64)
-    _bulk.set_constraint_indices(sec, base_faces, offsets, zeros, field=0)
-    _bulk.set_constraint_indices(sec, base_faces, offsets, zeros)
+    plex.set_constraint_indices(sec, base_faces, offsets, zeros, field=0)
+    plex.set_constraint_indices(sec, base_faces, offsets, zeros)
     set_local_section(dm, sec)
     return dm, sec
 
@@ -358,8 +358,8 @@ def solve_potential_mixed(mesh, prefix="fib_"):
     base = stratum(dm, "base")
     base = base[(base >= fstart) & (base < fend)]
     mdm, sec = _mixed_section(mesh, base)
-    face_dof = _bulk.section_offsets(sec, faces.ravel(), field=0).astype(np.int64)
-    cell_dof = _bulk.range_offsets(sec, mesh.cstart, mesh.cend, field=1).astype(np.int64)
+    face_dof = plex.section_offsets(sec, faces.ravel(), field=0).astype(np.int64)
+    cell_dof = plex.range_offsets(sec, mesh.cstart, mesh.cend, field=1).astype(np.int64)
     dofs = np.hstack([face_dof.reshape(-1, 6), cell_dof[:, None]])
     quad = Quadrature(3)
     face_axis = np.ascontiguousarray(HEX_FACE_AXIS, dtype=np.int64)
@@ -399,7 +399,7 @@ def solve_potential_mixed(mesh, prefix="fib_"):
     zeta_node, phi_node = lumped_projection(
         mesh, recover_mixed_residual, Aux(mesh, nq, cell=phi_cell[:, None], point=zeta_q))
     for lname, value in (("endo", 0.0), ("epi", 1.0)):
-        verts = _bulk.closure_vertex_set(dm, stratum(dm, lname)) - mesh.vstart
+        verts = mesh.label_vertices(lname)
         phi_node[verts] = value
     for obj in (mat, rhs, sol, rloc, xloc, mdm, sec):
         obj.destroy()

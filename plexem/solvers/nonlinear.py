@@ -64,7 +64,7 @@ class NonlinearSolver:
         hist = self.snes.getConvergenceHistory()[0]
         self.history = list(hist)
         if reason <= 0:
-            name = _reason_name(reason)
+            name = snes_reason_name(reason)
             raise SolverDivergedError(
                 f"{self.prefix}snes diverged{' ' + where if where else ''}: {name} after "
                 f"{self.snes.getIterationNumber()} Newton iterations; residual norms "
@@ -80,7 +80,8 @@ def _history_text(hist, head=3, tail=8):
     return ", ".join(norms)
 
 
-def _reason_name(reason):
+def snes_reason_name(reason):
+    """The name of a SNESConvergedReason value (``DIVERGED_LINE_SEARCH``), or the number."""
     names = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items()
              if isinstance(v, int) and not k.startswith("_")}
     return names.get(reason, str(reason))

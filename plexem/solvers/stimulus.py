@@ -49,7 +49,7 @@ class Pulse:
             m = np.linalg.norm(x - np.asarray(self.center, dtype=float), axis=1) \
                 <= self.radius + tol
         elif self.region == "label":
-            from plexem.mesh.core import stratum
+            from plexem.petsc.plex import stratum
 
             mesh.require_label(self.label, f"-{self.name}_label")
             m = np.zeros(len(x), dtype=bool)

@@ -10,8 +10,11 @@ on-disk cache stays valid across processes.  A few one-off calls petsc4py does n
 (DMPlexGetCones, DMPlexBuildCoordinatesFromCellList) go through ctypes.
 
 Also here: the vertices of hexahedra in closure order straight from the cones
-(``hex_closure_vertices``) and the filling of a DMPlex from an interpolated DAG
-(``build_hex_plex``, see plexem.mesh._interpolate).
+(``hex_closure_vertices``), the filling of a DMPlex from an interpolated DAG
+(``build_hex_plex``, the DAG plexem.mesh.build.dm_from_cells computes), and the small
+DMPlex helpers every layer above uses: label strata (``stratum``), DMSetLocalSection under
+either name (``set_local_section``) and sums of per-point values over the ranks sharing
+the points (``sum_over_ranks``).
 
 Every loop stops at the first failing PETSc call and returns its error code (0 on
 success); the Python wrappers raise RuntimeError on a nonzero code.  Point lists and
@@ -24,7 +27,7 @@ import numba
 import numpy as np
 from numba import types
 
-from plexem.petsc import _check, _libpetsc_path, init, int_ctype, libpetsc
+from plexem.petsc import check_error, init, int_ctype, libpetsc, libpetsc_path
 
 PETSc = init()
 
@@ -43,7 +46,7 @@ def _bind():
     """The numba external functions, by name: {C name: ExternalFunction}."""
     import llvmlite.binding as llb
 
-    llb.load_library_permanently(_libpetsc_path())
+    llb.load_library_permanently(libpetsc_path())
     i = types.int64 if INT.itemsize == 8 else types.int32
     ptr, ip, err = types.voidptr, types.CPointer(i), types.int32
     # Arguments after the handle (DM or PetscSection), by function.  PetscBool and
@@ -148,8 +151,8 @@ def closure_in_range(dm, points, lo, hi, width, star=False):
         buf = np.empty(closure_buffer_size(dm), dtype=INT)
         num = np.zeros(1, dtype=INT)
         addr = np.zeros(1, dtype=np.int64)
-        _check(_closure_in_range(dm.handle, points, 0 if star else 1, lo, hi, width, buf, num,
-                                 addr, out, counts), "DMPlexGetTransitiveClosure")
+        check_error(_closure_in_range(dm.handle, points, 0 if star else 1, lo, hi, width, buf, num,
+                                      addr, out, counts), "DMPlexGetTransitiveClosure")
     return out, counts
 
 
@@ -192,14 +195,14 @@ def cone_storage(dm):
                  lib.DMPlexGetCones(handle, ctypes.byref(cones)),
                  lib.DMPlexGetConeOrientations(handle, ctypes.byref(ornts)),
                  lib.PetscSectionGetStorageSize(sec, ctypes.byref(storage))):
-        _check(ierr, "DMPlexGetCones")
+        check_error(ierr, "DMPlexGetCones")
     points = _range(*dm.getChart())
     offset = np.zeros(points.size, dtype=INT)
     size = np.zeros(points.size, dtype=INT)
     if points.size:
-        _check(_offsets(sec.value, points, -1, np.zeros(1, dtype=INT), offset),
-               "PetscSectionGetOffset")
-        _check(_dofs(sec.value, points, np.zeros(1, dtype=INT), size), "PetscSectionGetDof")
+        check_error(_offsets(sec.value, points, -1, np.zeros(1, dtype=INT), offset),
+                    "PetscSectionGetOffset")
+        check_error(_dofs(sec.value, points, np.zeros(1, dtype=INT), size), "PetscSectionGetDof")
     n = storage.value
     if n == 0:
         return offset, size, np.zeros(0, dtype=INT), np.zeros(0, dtype=INT)
@@ -308,8 +311,8 @@ def support_sizes(dm, start, end):
     """Support sizes of the points start..end-1."""
     points = _range(start, end)
     out = np.zeros(points.size, dtype=INT)
-    _check(_support_sizes(dm.handle, points, np.zeros(1, dtype=INT), out),
-           "DMPlexGetSupportSize")
+    check_error(_support_sizes(dm.handle, points, np.zeros(1, dtype=INT), out),
+                "DMPlexGetSupportSize")
     return out
 
 
@@ -342,8 +345,8 @@ def section_offsets(sec, points, field=None):
     global section ghost points get -(offset + 1), as from petsc4py."""
     points = points_array(points)
     out = np.zeros(points.size, dtype=INT)
-    _check(_offsets(sec.handle, points, -1 if field is None else int(field),
-                    np.zeros(1, dtype=INT), out), "PetscSectionGetOffset")
+    check_error(_offsets(sec.handle, points, -1 if field is None else int(field),
+                         np.zeros(1, dtype=INT), out), "PetscSectionGetOffset")
     return out
 
 
@@ -370,8 +373,8 @@ def _set_dofs(sec, points, dof, field, add):
 def set_dofs(sec, start, end, dof, field=None, add=False):
     """Section.setDof (addDof if ``add``, setFieldDof if ``field`` is given) of ``dof`` on
     each of the points start..end-1."""
-    _check(_set_dofs(sec.handle, _range(start, end), int(dof),
-                     -1 if field is None else int(field), bool(add)), "PetscSection dof")
+    check_error(_set_dofs(sec.handle, _range(start, end), int(dof),
+                          -1 if field is None else int(field), bool(add)), "PetscSection dof")
 
 
 @numba.njit(cache=True)
@@ -392,8 +395,8 @@ def add_constraint_dofs(sec, points, ndof, field=None):
     """Section.addConstraintDof (setFieldConstraintDof of ``field``) of ndof[k] on points[k],
     for the points with ndof[k] > 0."""
     points = points_array(points)
-    _check(_add_constraints(sec.handle, points, points_array(ndof),
-                            -1 if field is None else int(field)), "PetscSection constraints")
+    check_error(_add_constraints(sec.handle, points, points_array(ndof),
+                                 -1 if field is None else int(field)), "PetscSection constraints")
 
 
 @numba.njit(cache=True)
@@ -414,10 +417,10 @@ def _set_constraint_indices_loop(sec, points, offsets, indices, field):
 def set_constraint_indices(sec, points, offsets, indices, field=None):
     """Section.setConstraintIndices (setFieldConstraintIndices of ``field``) of points[k]:
     indices[offsets[k]:offsets[k + 1]] (points with none are skipped)."""
-    _check(_set_constraint_indices_loop(sec.handle, points_array(points),
-                                        points_array(offsets), points_array(indices),
-                                        -1 if field is None else int(field)),
-           "PetscSection constraint indices")
+    check_error(_set_constraint_indices_loop(sec.handle, points_array(points),
+                                             points_array(offsets), points_array(indices),
+                                             -1 if field is None else int(field)),
+                "PetscSection constraint indices")
 
 
 # -- building a DMPlex from its DAG -----------------------------------------------------------
@@ -447,7 +450,7 @@ def build_hex_plex(dm, dag, coords):
     """Fill the new, empty DMPlex ``dm`` with an interpolated hexahedral DAG and its vertex
     coordinates, as DMPlexCreateFromCellListPetsc(interpolate=True) builds it.
 
-    ``dag`` comes from plexem.mesh._interpolate.interpolate_hexes.  Collective: every rank
+    ``dag`` is the interpolated DAG of plexem.mesh.build.dm_from_cells.  Collective: every rank
     calls this (an empty DAG on ranks without cells), since DMPlexStratify is collective.
     """
     ncells, nverts = dag.ncells, dag.nverts
@@ -473,15 +476,15 @@ def build_hex_plex(dm, dag, coords):
     dm.setChart(0, estart + nedges)
     for start, end, _, size in strata:
         if size:
-            _check(_set_cone_sizes(dm.handle, np.full(end - start, size, dtype=INT), start),
-                   "DMPlexSetConeSize")
+            check_error(_set_cone_sizes(dm.handle, np.full(end - start, size, dtype=INT), start),
+                        "DMPlexSetConeSize")
     dm.setUp()
     no_ornt = np.zeros((0, 2), dtype=INT)
     for cones, ornts, first in [(dag.cell_faces + fstart, dag.cell_ornts, 0),
                                 (dag.face_edges + estart, dag.face_ornts, fstart),
                                 (dag.edge_verts + ncells, no_ornt, estart)]:
-        _check(_set_cones(dm.handle, np.ascontiguousarray(cones, dtype=INT),
-                          np.ascontiguousarray(ornts, dtype=INT), first), "DMPlexSetCone")
+        check_error(_set_cones(dm.handle, np.ascontiguousarray(cones, dtype=INT),
+                               np.ascontiguousarray(ornts, dtype=INT), first), "DMPlexSetCone")
     dm.symmetrize()
     dm.stratify()
     # A fully interpolated DAG: DMPlexInterpolate only marks it interpolated, as it marked
@@ -496,6 +499,51 @@ def build_coordinates(dm, coords):
     of the vertices, in order."""
     coords = np.ascontiguousarray(coords, dtype=np.float64)
     data = coords.ctypes.data_as(ctypes.POINTER(ctypes.c_double)) if coords.size else None
-    _check(libpetsc().DMPlexBuildCoordinatesFromCellList(ctypes.c_void_p(dm.handle),
-                                                     _CINT(coords.shape[1]), data),
-           "DMPlexBuildCoordinatesFromCellList")
+    check_error(libpetsc().DMPlexBuildCoordinatesFromCellList(ctypes.c_void_p(dm.handle),
+                                                          _CINT(coords.shape[1]), data),
+                "DMPlexBuildCoordinatesFromCellList")
+
+
+# -- small DMPlex helpers ---------------------------------------------------------------------
+def stratum(dm, name, value=1):
+    """Points of label ``name`` with ``value`` on this rank, as an int array (empty if none).
+
+    (An empty stratum's IS has no array: asking it for indices crashes petsc4py 3.18.)
+    """
+    if not dm.hasLabel(name) or dm.getStratumSize(name, value) == 0:
+        return np.zeros(0, dtype=np.int64)
+    return np.asarray(dm.getStratumIS(name, value).getIndices(), dtype=np.int64).copy()
+
+
+def set_local_section(dm, section):
+    """DMSetLocalSection under its current name (petsc4py < 3.19 calls it setSection)."""
+    setter = getattr(dm, "setLocalSection", None) or dm.setSection
+    setter(section)
+
+
+def sum_over_ranks(dm, pstart, pend, values):
+    """Sums of the per-point ``values`` ((pend - pstart) x k, or a vector) of the points
+    pstart..pend over the ranks that share each point: one DMLocalToGlobal (ADD) and back
+    through a point section of k dofs.  A new array; ``values`` itself on one rank."""
+    if dm.comm.size == 1:
+        return values
+    vals = np.asarray(values, dtype=float)
+    k = 1 if vals.ndim == 1 else vals.shape[1]
+    sec = PETSc.Section().create(comm=dm.comm)
+    sec.setChart(*dm.getChart())
+    set_dofs(sec, pstart, pend, k)
+    sec.setUp()
+    pdm = dm.clone()
+    set_local_section(pdm, sec)
+    loc = pdm.createLocalVec()
+    offs = range_offsets(sec, pstart, pend).astype(np.int64)
+    idx = offs if vals.ndim == 1 else offs[:, None] + np.arange(k)[None, :]
+    loc.getArray()[idx] = vals
+    glob = pdm.createGlobalVec()
+    glob.zeroEntries()
+    pdm.localToGlobal(loc, glob, addv=PETSc.InsertMode.ADD_VALUES)
+    pdm.globalToLocal(glob, loc, addv=PETSc.InsertMode.INSERT_VALUES)
+    out = loc.getArray(readonly=True)[idx].copy()
+    for obj in (loc, glob, pdm, sec):
+        obj.destroy()
+    return out

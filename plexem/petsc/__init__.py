@@ -35,7 +35,7 @@ def init(argv=None):
     return PETSc
 
 
-def _libpetsc_path():
+def libpetsc_path():
     """Path of the libpetsc shared library that petsc4py loaded (read from the process map)."""
     init()
     try:
@@ -58,10 +58,10 @@ def _libpetsc_path():
 def libpetsc():
     """The libpetsc petsc4py loaded, through ctypes (opened once), for the few calls
     petsc4py does not wrap."""
-    return ctypes.CDLL(_libpetsc_path())
+    return ctypes.CDLL(libpetsc_path())
 
 
-def _check(err, what):
+def check_error(err, what):
     """Raise if a PETSc C call (through ctypes) returned a nonzero error code."""
     if err:
         raise RuntimeError(f"{what} failed with PETSc error {err}")
@@ -77,7 +77,7 @@ def _bind():
     import llvmlite.binding as llb
     from numba import types
 
-    llb.load_library_permanently(_libpetsc_path())
+    llb.load_library_permanently(libpetsc_path())
     int_t = types.int64 if np.dtype(PETSc.IntType).itemsize == 8 else types.int32
     if np.dtype(PETSc.ScalarType) != np.float64:
         raise RuntimeError("plexem needs a real, double-precision PETSc build")
@@ -126,7 +126,7 @@ def register_imex_euler():
     pint = int_ctype()
     err = lib.TSARKIMEXRegister(b"ars111", pint(1), pint(2), ptr[0], ptr[1], None, ptr[2],
                                 ptr[3], None, None, None, pint(0), None, None)
-    _check(err, "TSARKIMEXRegister")
+    check_error(err, "TSARKIMEXRegister")
     _registered.add("ars111")
     return "ars111"
 
@@ -136,7 +136,7 @@ def dm_mat_type(dm):
     or -dm_mat_type through DMSetFromOptions; default aij).  petsc4py 3.18 has no getter."""
     lib = _aij()
     name = ctypes.c_char_p()
-    _check(lib["DMGetMatType"](dm.handle, ctypes.byref(name)), "DMGetMatType")
+    check_error(lib["DMGetMatType"](dm.handle, ctypes.byref(name)), "DMGetMatType")
     return name.value.decode()
 
 
@@ -183,7 +183,7 @@ def _int_view(address, n):
 def nonzero_state(mat):
     """PETSc's nonzero state of ``mat``: it changes whenever the nonzero pattern changes."""
     state = ctypes.c_int64()
-    _check(_aij()["MatGetNonzeroState"](mat.handle, ctypes.byref(state)), "MatGetNonzeroState")
+    check_error(_aij()["MatGetNonzeroState"](mat.handle, ctypes.byref(state)), "MatGetNonzeroState")
     return state.value
 
 
@@ -201,10 +201,10 @@ def aij_blocks(mat):
         raise TypeError(f"no direct access to matrices of type {kind}")
     lib = _aij()
     ad, ao, colmap = ctypes.c_void_p(), ctypes.c_void_p(), ctypes.c_void_p()
-    _check(lib["MatMPIAIJGetSeqAIJ"](mat.handle, ctypes.byref(ad), ctypes.byref(ao),
-                                     ctypes.byref(colmap)), "MatMPIAIJGetSeqAIJ")
+    check_error(lib["MatMPIAIJGetSeqAIJ"](mat.handle, ctypes.byref(ad), ctypes.byref(ao),
+                                          ctypes.byref(colmap)), "MatMPIAIJGetSeqAIJ")
     m, n = lib["int"](), lib["int"]()
-    _check(lib["MatGetSize"](ao, ctypes.byref(m), ctypes.byref(n)), "MatGetSize")
+    check_error(lib["MatGetSize"](ao, ctypes.byref(m), ctypes.byref(n)), "MatGetSize")
     return ad.value, ao.value, _int_view(colmap.value, n.value)
 
 
@@ -225,15 +225,15 @@ class CSRArrays:
         self._n, self._ia, self._ja = lib["int"](), ctypes.c_void_p(), ctypes.c_void_p()
         done = ctypes.c_int()
         # shift 0, not symmetrised, not inode-compressed: PETSc returns its own arrays.
-        _check(lib["MatGetRowIJ"](self.handle, 0, 0, 0, ctypes.byref(self._n),
-                                  ctypes.byref(self._ia), ctypes.byref(self._ja),
-                                  ctypes.byref(done)), "MatGetRowIJ")
+        check_error(lib["MatGetRowIJ"](self.handle, 0, 0, 0, ctypes.byref(self._n),
+                                       ctypes.byref(self._ia), ctypes.byref(self._ja),
+                                       ctypes.byref(done)), "MatGetRowIJ")
         if not done.value:
             raise RuntimeError("MatGetRowIJ is not supported for this matrix")
         self._a = ctypes.c_void_p()
         try:
-            _check(lib["MatSeqAIJGetArray"](self.handle, ctypes.byref(self._a)),
-                   "MatSeqAIJGetArray")
+            check_error(lib["MatSeqAIJGetArray"](self.handle, ctypes.byref(self._a)),
+                        "MatSeqAIJGetArray")
         except RuntimeError:
             self._restore_ij()
             raise
@@ -251,14 +251,14 @@ class CSRArrays:
 
     def _restore_ij(self):
         done = ctypes.c_int()
-        _check(_aij()["MatRestoreRowIJ"](self.handle, 0, 0, 0, ctypes.byref(self._n),
-                                         ctypes.byref(self._ia), ctypes.byref(self._ja),
-                                         ctypes.byref(done)), "MatRestoreRowIJ")
+        check_error(_aij()["MatRestoreRowIJ"](self.handle, 0, 0, 0, ctypes.byref(self._n),
+                                              ctypes.byref(self._ia), ctypes.byref(self._ja),
+                                              ctypes.byref(done)), "MatRestoreRowIJ")
 
     def __exit__(self, *exc):
         err = _aij()["MatSeqAIJRestoreArray"](self.handle, ctypes.byref(self._a))
         self._restore_ij()
-        _check(err, "MatSeqAIJRestoreArray")
+        check_error(err, "MatSeqAIJRestoreArray")
         return False
 
 
@@ -268,7 +268,7 @@ def snes_get_lag_preconditioner(snes):
         return int(snes.getLagPreconditioner())
     lag = int_ctype()(0)
     err = libpetsc().SNESGetLagPreconditioner(ctypes.c_void_p(snes.handle), ctypes.byref(lag))
-    _check(err, "SNESGetLagPreconditioner")
+    check_error(err, "SNESGetLagPreconditioner")
     return int(lag.value)
 
 
@@ -279,4 +279,4 @@ def snes_set_lag_preconditioner(snes, lag):
         snes.setLagPreconditioner(lag)
         return
     err = libpetsc().SNESSetLagPreconditioner(ctypes.c_void_p(snes.handle), int_ctype()(lag))
-    _check(err, f"SNESSetLagPreconditioner({lag})")
+    check_error(err, f"SNESSetLagPreconditioner({lag})")
