@@ -4,7 +4,7 @@ A numba view (``a[i]``, ``a[2:5]``, ``a.reshape(...)``) holds a reference to its
 memory: making one is an atomic increment, dropping it an atomic decrement.  The assembly
 loops made about 20 such views per quadrature point (the rows of the tabulated basis and
 geometry, the kernels' scratch), and on the active cube the atomics took a quarter of the
-Jacobian's element computation (``perf``, scaling/README.md, "Session 10").  The views made
+Jacobian's element computation (measured with ``perf``).  The views made
 here carry no reference (a null meminfo, as numba's ``carray`` does): they are valid while
 their parent array is, which in a loop that owns or receives the parent is always the case.
 Never return them or store them past the parent's lifetime.  No bounds checks.
@@ -24,8 +24,8 @@ except ImportError:  # pragma: no cover
 def _scratch_view(typingctx, buf, start, shape):
     """buf[start:start + prod(shape)] as a C-contiguous array of ``shape`` (a tuple of
     ints), sharing buf's memory: the kernels' views into their ``work`` scratch.  numba's
-    ``reshape`` also validates its argument at run time, 35-70 ns a call (scaling/README.md,
-    "Session 6"); this view is free."""
+    ``reshape`` also validates its argument at run time, at every call; this view is
+    free."""
     if not (isinstance(buf, types.Array) and buf.ndim == 1 and buf.layout == "C"
             and isinstance(start, types.Integer) and isinstance(shape, types.UniTuple)
             and isinstance(shape.dtype, types.Integer)):

@@ -1,4 +1,4 @@
-"""Benchmark of one EP time step (issue 3; not a test).
+"""Benchmark of one EP time step (not a test; docs/benchmarks.md has its figures).
 
     python scaling/bench_ep.py -case reference -steps 200 -output_dir DIR   (mpirun -n P ...)
 
@@ -63,7 +63,7 @@ CPU_PARTS = {"_ifunction": "residual_assembly", "_ijacobian": "jacobian_assembly
 
 def _count_cpu(cpu):
     """Wrap the EP solver's TS callbacks so that their CPU time adds up in ``cpu`` (PETSc's
-    events give wall time, which other jobs inflate on a shared machine)."""
+    events give wall time, which includes the time other processes take from the cores)."""
     for name, part in CPU_PARTS.items():
         method = getattr(EPSolver, name)
 

@@ -1,17 +1,18 @@
-"""Benchmark of the ventricle meshes and the rule-based fibres (issue 5; not a test).
+"""Benchmark of the ventricle meshes and the rule-based fibres (not a test; docs/benchmarks.md
+has its figures).
 
     python scaling/bench_fibres.py -output_dir DIR            (mpirun -n P ...)
 
 Cases (``-bench_cases``, comma-separated): ``paper_coarse`` (the paper's ventricle,
-h = 0.21 cm, ~13,800 hexahedra), ``paper_fine`` (h = 0.1125, ~85,000), ``benchmark``
-(the Land et al. ellipsoid, h = 1 mm).  For each case and each method in ``-bench_methods``
-(mixed,q1) it times, as the slowest rank's wall time: ``mesh_s`` (gmsh on rank 0, .msh
-written and read back, DMPlex built, labelled and distributed: create_ellipsoid),
+h = 0.255 cm, 13,824 hexahedra), ``paper_fine`` (h = 0.1325, 86,490), ``benchmark``
+(the Land et al. ellipsoid, h = 1 mm, 6,708).  For each case and each method in
+``-bench_methods`` (mixed,q1) it times, as the slowest rank's wall time: ``mesh_s`` (the mesh
+built on rank 0, DMPlex built, labelled and distributed: create_ellipsoid),
 ``fibres_s`` (compute_fibres: the potential's assembly and direct solve, the recovery and
 the rule), and within it ``solve_s`` (the potential alone).  A small warm-up case first
 loads the numba caches, so no compilation is timed.  The fibre KSP options are the
 defaults of plexem.solvers.fibres (MUMPS LU) unless given as -fib_*.  Writes
-DIR/bench_fibres.json and prints a table.
+DIR/bench_fibres_npP.json (P ranks) and prints a table.
 """
 
 import json
@@ -25,6 +26,7 @@ from plexem.petsc import init
 
 PETSc = init(sys.argv)
 
+from machine import CPUWindow  # noqa: E402
 from mpi4py import MPI  # noqa: E402
 
 from plexem import options  # noqa: E402
@@ -57,6 +59,7 @@ def main():
     warm = create_ellipsoid(preset("benchmark", size=3.0, layers=2))
     for m in methods:
         fibre_solver.compute_fibres(warm, m)
+    window = CPUWindow(comm)
     results = []
     for case in cases:
         name, size = CASES[case]
@@ -75,8 +78,7 @@ def main():
                     resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
                     op=MPI.MAX)})
     info = {"results": results,
-            "machine": "2 vCPUs shared with other agents' jobs (run under nice -n 10): "
-                       "wall times are upper bounds",
+            "cpus": os.cpu_count(), "others_cpu_share": window.share(),
             "ksp": {k: PETSc.Options().getString("fib_" + k, v)
                     for k, v in fibre_solver.KSP_DEFAULTS.items()}}
     if comm.rank == 0:

@@ -1,4 +1,4 @@
-"""Mechanics benchmark (issue 4): active contraction of a unit cube, 1 or P ranks.
+"""Mechanics benchmark: active contraction of a unit cube, 1 or P ranks (docs/benchmarks.md).
 
     python scaling/bench_mech.py -n 16 -output_dir DIR [-options_file run/mech.opts] \
         [-sizes 8,16,32] [-xi -0.1] [-beam_faces 110,11,11 | -beam_faces 0]
@@ -7,7 +7,7 @@
 The cube [0,1]^3 with n^3 hexahedra, u.n = 0 on x = 0, y = 0, z = 0, f0 = x, s0 = y, a
 uniform xi (-0.1) applied from rest, Holzapfel-Ogden, the solver of
 run/mech_lagged_lu.opts (MUMPS LU reused over Newton iterations, the fastest plexem has at
-16^3 cells: scaling/README.md; the default when no -options_file is given) or of any
+16^3 cells; the default when no -options_file is given) or of any
 options file (run/mech_direct.opts: a fresh LU at every Newton iteration; run/mech.opts:
 the fieldsplit, for sizes beyond a direct solver) or any -mech_* options given.  For each
 size (``-sizes``, default n only): Newton iterations (load steps included), Krylov
@@ -20,8 +20,8 @@ clamped at x = 0, follower pressure 0.004 kPa on z = 0), is solved with the same
 options on a ``-beam_faces`` grid (default 110 x 11 x 11 hexahedra, 60,830 unknowns once
 the clamped face's are removed, beside fenics-pulse's 64,000 dofs; 0 skips it) and
 reported under ``beam``.
-Writes DIR/bench.json and prints a table.  A benchmark, not a test.  Since this shared
-machine's speed moves by up to 2x over hours, bench.json also records the dense speed
+Writes DIR/bench.json and prints a table.  A benchmark, not a test.  Since a virtual
+machine's speed can move by up to 2x over hours, bench.json also records the dense speed
 before and after the runs (``dgemm_gflops_before_after``, a 1000 x 1000 matrix product on
 rank 0) and the share of the CPUs other processes used meanwhile (``others_cpu_share``).
 """

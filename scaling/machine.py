@@ -49,9 +49,8 @@ def openblas_core():
 def dgemm_gflops(n=1000, repeats=5):
     """The machine's dense floating-point speed now, as the benchmarks see it: the best of
     ``repeats`` n x n numpy matrix products (OpenBLAS, with the threads run/env.sh sets),
-    in GFlop/s.  On this shared virtual machine the same code's timings move by up to 2x
-    over hours (scaling/README.md, "Session 7"); recording this beside them says which
-    speed they were taken at."""
+    in GFlop/s.  On a virtual machine the same code's timings can move by up to 2x over
+    hours; recording this beside them says which speed they were taken at."""
     rng = np.random.default_rng(0)
     a = rng.standard_normal((n, n))
     b = rng.standard_normal((n, n))

@@ -1,5 +1,5 @@
-"""One mechanics linear solve next to the active cube's solution (a diagnostic for the
-linear solver options, not a test):
+"""One mechanics linear solve next to the active cube's solution, to try linear-solver
+options without running Newton (docs/benchmarks.md, "Tuning the mechanics linear solver"):
 
     python scaling/mech_linear_probe.py -options_file run/mech.opts -sizes 8,16 [-eps 1e-6] \
         [-fibre_offset 0] [any -mech_* option, e.g. -mech_fieldsplit_displacement_pc_type lu]

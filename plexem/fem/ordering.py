@@ -6,7 +6,7 @@ builds it, has no METIS or SCOTCH ordering: its best, PORD, gives the Q1/P0 u-p 
 of a 16^3 cube 14.7 M factor entries and 1.0e10 flops.  Numbering the dofs in a nested-
 dissection order of the mesh and letting MUMPS keep it (the mechanics solver then sets the
 PCFactor ordering ``natural``, which PETSc hands to MUMPS as ICNTL(7) = 1, PERM_IN) needs
-13.1 M and 7.6e9 there (scaling/README.md, "Session 7").
+13.1 M and 7.6e9 there (docs/benchmarks.md, "Mechanics").
 
 The dissection is geometric (recursive coordinate bisection, George 1973): a subdomain's
 vertices are split at the median coordinate of its longest extent, and the separator is
