@@ -42,7 +42,8 @@ def test_frames_are_orthonormal_and_s0_follows_the_flux():
 
 
 def test_fibre_angle_is_theta_of_phi_in_degrees():
-    # MODEL.md: theta = (pi/180) [(theta_epi - theta_endo) phi + theta_endo].
+    # docs/model.md "Rule-based fibres":
+    # theta = (pi/180) [(theta_epi - theta_endo) phi + theta_endo].
     assert fibre_angle(0.0, THETA_ENDO, THETA_EPI) == pytest.approx(math.radians(60))
     assert fibre_angle(1.0, THETA_ENDO, THETA_EPI) == pytest.approx(math.radians(-50))
     assert fibre_angle(0.5, THETA_ENDO, THETA_EPI) == pytest.approx(math.radians(5))

@@ -112,7 +112,7 @@ def test_scratch_views_share_the_work_array_and_short_work_is_refused():
 
 
 def test_active_strain_invariants_match_model_formulas():
-    """c = frame components of C_E reproduce MODEL.md's I1E, I4fE, I4sE, I8fsE."""
+    """c = frame components of C_E reproduce docs/model.md's I1E, I4fE, I4sE, I8fsE."""
     rng = np.random.default_rng(3)
     f, s, n = _random_frame(rng)
     frame = np.array([f, s, n])

@@ -1,4 +1,4 @@
-"""Acceptance of the FE core on Poisson with a manufactured solution (issue 2): rates on
+"""Acceptance of the FE core on Poisson with a manufactured solution: rates on
 the box and the ring, and the same errors on 1 and 2 ranks."""
 
 import numpy as np

@@ -119,12 +119,12 @@ def test_beats_match_an_independent_integration(sweep, temperature):
 
 
 def test_second_beat_is_shortened_by_restitution(sweep):
-    """The brief expected the two APDs to agree within a few percent.  The model does not do
-    that with the paper's constants and S2 at 330 ms: APD1 = 234 ms, so the diastolic
-    interval before S2 is only ~95 ms, far shorter than tau_n = 250 ms; S2 finds n ~ 0.70
-    instead of 0, and the AP ends when n reaches the same level (~1.024) as in beat 1, so
-    APD2 ~ 100 ms (Karma's restitution, by design of R(n)).  Check that this is exactly what
-    the n equation predicts from the crossing times."""
+    """The second APD is far shorter than the first: with the paper's constants and S2 at
+    330 ms, APD1 = 234 ms, so the diastolic interval before S2 is only ~95 ms, far shorter
+    than tau_n = 250 ms; S2 finds n ~ 0.70 instead of 0, and the AP ends when n reaches the
+    same level (~1.024) as in beat 1, so APD2 ~ 100 ms (Karma's restitution, by design of
+    R(n)).  Check that this is exactly what the n equation predicts from the crossing
+    times."""
     _, s = sweep
     (up1, up2), (down1, down2) = s["upstroke_times_ms"], s["repolarisation_times_ms"]
     assert s["apd_ms"] == pytest.approx([down1 - up1, down2 - up2], rel=1e-12)

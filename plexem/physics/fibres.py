@@ -10,9 +10,10 @@ angles theta_endo, theta_epi in degrees.  Output: the orthonormal frame (f0, s0,
     f0 = f^ cos(theta) + (s0 x f^) sin(theta) + s0 (s0 . f^)(1 - cos(theta))
     theta(phi) = (pi / 180) [(theta_epi - theta_endo) phi + theta_endo]
     n0 = f0 x s0
-The paper prints 1/(180 pi) in theta(phi): a typo, MODEL.md decides pi/180 (degrees to
-radians).  f0 is the rotation of f^ about s0 by theta (Rodrigues' formula; its last term
-vanishes because s0 . f^ = 0, it is kept to follow the paper).
+The paper prints 1/(180 pi) in theta(phi): a typo; the conversion from degrees to radians is
+pi/180 (docs/model.md, "Rule-based fibres").  f0 is the rotation of f^ about s0 by theta
+(Rodrigues' formula; its last term vanishes because s0 . f^ = 0, it is kept to follow the
+paper).
 
 Where s0 is parallel to k0 (the apex of a ventricle, where the wall is normal to the
 axis) k^ vanishes and the flat fibre is undefined; the rule then projects the coordinate
@@ -34,8 +35,8 @@ PARALLEL_TOL = 1e-8
 
 @numba.njit(cache=True)
 def fibre_angle(phi, theta_endo, theta_epi):
-    """theta(phi) in radians from the angles in degrees (pi/180: MODEL.md's fix of the
-    paper's 1/(180 pi))."""
+    """theta(phi) in radians from the angles in degrees (pi/180, not the paper's misprinted
+    1/(180 pi): docs/model.md, "Rule-based fibres")."""
     return (math.pi / 180.0) * ((theta_epi - theta_endo) * phi + theta_endo)
 
 

@@ -1,14 +1,14 @@
 """Orthotropic active-strain hyperelasticity, pointwise: the Kirchhoff stress
 G(u) = dPsi/dF F^T and its derivative dG/dF for any strain-energy law of
-plexem.physics.materials (paper eqs. (2.10)-(2.14); MODEL.md "Kinematics", "Active strain",
-"Passive law").
+plexem.physics.materials (paper eqs. (2.10)-(2.14); docs/model.md "Kinematics and the material
+frame", "Active strain", "Passive law").
 
 Active strain: F = F_E F_A with F_A = I + gf f0(x)f0 + gs s0(x)s0 + gn n0(x)n0, so the law sees
 C_E = F_A^-T C F_A^-1, whose frame components are linear in C:
 
     c_k = A_k : C,   A_k = sym(e_i (x) e_j) / ((1 + g_i)(1 + g_j))   for (i, j) = ff, ss, nn,
                                                                   fs, fn, sn.
-This reproduces MODEL.md's I1E = (1 - a_n) I1 + (a_n - a_f) I4f + (a_n - a_s) I4s (since
+This reproduces docs/model.md's I1E = (1 - a_n) I1 + (a_n - a_f) I4f + (a_n - a_s) I4s (since
 1 - a_i = 1/(1 + g_i)^2), I4fE, I4sE and I8fsE.  With psi_k = dPsi/dc_k and
 psi_kl = d2Psi/dc_k dc_l (the law's job), and B_k = F A_k, H_k = B_k F^T:
 

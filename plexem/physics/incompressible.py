@@ -1,6 +1,6 @@
 """Fully incompressible hyperelasticity in a displacement-pressure form, pointwise: the
 formulation the condensed mixed loops (plexem.fem.mixed) integrate (paper eqs.
-(galerkin-Pi), (galerkin-u), (galerkin-p); MODEL.md "Mechanics equations").
+(3.3a), (3.3b), (3.3c); docs/model.md "Mechanics").
 
 Field layout: components 0..2 the displacement u, component 3 the pressure p.
 Kinematics: F = I + grad u, J = det F.  The law gives the Kirchhoff stress G = dPsi/dF F^T

@@ -1,14 +1,14 @@
-"""Boundary loads of the mechanics, pointwise (MODEL.md "Mechanics equations", boundary
-conditions; paper eq. (galerkin-u)).  Kernels of plexem.fem's boundary loops for the
+"""Boundary loads of the mechanics, pointwise (docs/model.md "Mechanics", boundary
+conditions; paper eq. (3.3b)).  Kernels of plexem.fem's boundary loops for the
 condensed mechanics space (components 0..2 displacement, 3 pressure), on reference faces
 with outward unit normal N:
 
 - follower pressure  P N = -p_N J F^-T N:   + int p_N cof(F) N . v dA.
-  Sign decision (MODEL.md): p_N > 0 pushes the surface along -N, so a positive cavity
-  pressure on the endocardium inflates the cavity (the paper writes +p_N).
+  Sign decision (docs/model.md "Mechanics"): p_N > 0 pushes the surface along -N, so a
+  positive cavity pressure on the endocardium inflates the cavity (the paper writes +p_N).
 - Robin springs      P N = -eta J F^-T u:   + int eta cof(F) u . v dA, with eta constant or
   linear in one coordinate, eta(x) = eta_a + (eta_b - eta_a) (x_axis - x_a)/(x_b - x_a)
-  (MODEL.md's eta(y) for the ventricle has eta_a = eta_max at y_a, eta_b = eta_min at y_b).
+  (docs/model.md's eta(y) for the ventricle has eta_a = eta_max at y_a, eta_b = eta_min at y_b).
 - dead traction      P N = t:               - int t . v dA (t in the constants, reference).
 
 cof(F) = J F^-T, whose derivative is d cof_iA / dF_kL = (cof_iA cof_kL - cof_kA cof_iL) / J.

@@ -1,5 +1,5 @@
 """The paper's manufactured solution for the passive mixed hyperelasticity (section 4,
-experiment 1; MODEL.md experiment 1):
+experiment 1; docs/model.md "The paper's experiments", item 1):
 
     p = x^4 - y^4 - z^4,   u = s (x^4 + 2/5 yz, y^4 + 2/5 xz, z^4/10 - 2/5 xyz),
 

@@ -1,4 +1,4 @@
-"""Temperature fields T(x) in degC (given, not solved; MODEL.md "Temperature fields").
+"""Temperature fields T(x) in degC (given, not solved; docs/model.md "Temperature fields").
 
     uniform        T = T_value
     sheet_gradient T_II  = [40 y + 34 (6.72 - y)] / 6.72
