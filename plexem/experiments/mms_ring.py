@@ -1,5 +1,6 @@
-"""The paper's first test (section 4.1; MODEL.md experiment 1): convergence of the mixed
-incompressible hyperelasticity to a manufactured solution on the ring.
+"""The paper's first test (section 4; docs/model.md "The paper's experiments", item 1):
+convergence of the mixed incompressible hyperelasticity to a manufactured solution on the
+ring.
 
 Passive Holzapfel-Ogden (any -mech_material), fibres circumferential about y and sheets
 radial.  Boundary conditions as in the paper: the normal displacement u.n = u_exact.n on the
