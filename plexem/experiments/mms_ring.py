@@ -47,7 +47,7 @@ manufactured problem of amplitude lam s (solve_level).
 import numpy as np
 
 from plexem import options
-from plexem.experiments.poisson import convergence_rate, successive_rates
+from plexem.experiments.common import convergence_rate, successive_rates
 from plexem.fem.assembly import Aux, Form, integrate
 from plexem.fem.codegen import specialise
 from plexem.io.summary import write_summary

@@ -13,6 +13,7 @@ import time
 import numpy as np
 
 from plexem import options
+from plexem.experiments.common import parse_points
 from plexem.experiments.ep_setup import ep_from_options
 from plexem.io.summary import write_summary, write_text_atomic
 from plexem.mesh.options import mesh_from_options
@@ -21,18 +22,6 @@ from plexem.solvers.ep_observables import (
     ProbeRecorder,
     conduction_velocity,
 )
-
-
-def parse_points(text, name):
-    """'x,y,z;x,y,z' -> (n x 3) array."""
-    try:
-        pts = [[float(c) for c in p.split(",")] for p in text.split(";") if p.strip()]
-    except ValueError:
-        raise options.OptionError(f"-{name}: expected points 'x,y,z;x,y,z', got '{text}'") \
-            from None
-    if not pts or any(len(p) != 3 for p in pts):
-        raise options.OptionError(f"-{name}: expected points 'x,y,z;x,y,z', got '{text}'")
-    return np.array(pts)
 
 
 def run(output_dir, comm):

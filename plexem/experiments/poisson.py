@@ -11,6 +11,7 @@ and its error to poisson.xdmf.
 import numpy as np
 
 from plexem import options
+from plexem.experiments.common import convergence_rate
 from plexem.fem.assembly import Form, integrate
 from plexem.fem.space import DirichletBC, Field, FunctionSpace
 from plexem.io.summary import write_summary
@@ -25,18 +26,6 @@ KERNELS = {
     "linear": (poisson.f_linear, poisson.g_linear),
     "nonlinear": (poisson.f_nonlinear, poisson.g_nonlinear),
 }
-
-
-def convergence_rate(h, err):
-    """Least-squares slope of log(err) against log(h)."""
-    return float(np.polyfit(np.log(h), np.log(err), 1)[0])
-
-
-def successive_rates(h, err):
-    """The slopes of log(err) against log(h) between successive levels (coarse to fine):
-    the least-squares rate weighs the pre-asymptotic coarse levels as much as the fine."""
-    h, err = np.log(np.asarray(h, dtype=float)), np.log(np.asarray(err, dtype=float))
-    return [float(v) for v in np.diff(err) / np.diff(h)]
 
 
 def solve(mesh, labels, problem="linear", prefix="poisson_"):
