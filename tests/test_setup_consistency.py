@@ -19,7 +19,9 @@ from plexem.mesh import build
 from plexem.mesh.build import create_box, dm_from_cells, face_centroids, label_points
 from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError
 from plexem.mesh.importer import _read_file
+from plexem.mesh.options import mesh_from_options
 from plexem.mesh.ring import RING_FACE_NAMES, create_ring
+from plexem.options import unused_options
 from plexem.petsc import plex
 from plexem.petsc.plex import stratum
 
@@ -317,6 +319,21 @@ def test_cell_vertices_of_scrambled_cells(mirror):
     np.testing.assert_array_equal(mesh.cell_vertices, ref_cell_vertices(dm))
     np.testing.assert_array_equal(mesh.cell_vertices, hexes[np.argsort(
         [int(np.flatnonzero((hexes == h).all(axis=1))[0]) for h in hexes])])
+
+
+def test_the_partitioner_is_a_parameter_of_the_builders():
+    """The builders take the partitioner as an argument; the experiments read it from
+    -petscpartitioner_type (mesh_from_options, on every rank: a serial run uses the option
+    too), and a given option still decides, as for every PETSc object."""
+    by_argument = create_box((4, 3, 3), partitioner="simple")
+    with petsc_options(petscpartitioner_type="simple"):
+        by_option = create_box((4, 3, 3))
+    with petsc_options(petscpartitioner_type="simple", mesh_box_faces="4,3,3"):
+        from_options = mesh_from_options()
+        assert "petscpartitioner_type" not in unused_options()
+    for mesh in (by_option, from_options):
+        for attr in ("cell_vertices", "coordinates", "vertex_global", "cell_global"):
+            np.testing.assert_array_equal(getattr(by_argument, attr), getattr(mesh, attr))
 
 
 def test_dm_from_cells_on_rank0_distributes_like_petsc(monkeypatch):

@@ -22,6 +22,7 @@ from plexem import options
 from plexem.experiments.ep_setup import ep_from_options
 from plexem.io.summary import write_summary, write_text_atomic
 from plexem.mesh.build import create_box
+from plexem.mesh.options import partitioner_from_options
 from plexem.solvers.ep_observables import ProbeRecorder, conduction_velocity
 
 
@@ -35,7 +36,8 @@ def run(output_dir, comm):
     if not 0 < x1 < x2 < length:
         raise options.OptionError(f"-cv_points {x1},{x2}: need 0 < x1 < x2 < -cv_length {length}")
     ncell = max(1, int(round(length / h)))
-    mesh = create_box((ncell, 1, 1), (0.0, 0.0, 0.0), (length, h, h), name="strip")
+    mesh = create_box((ncell, 1, 1), (0.0, 0.0, 0.0), (length, h, h), name="strip",
+                      partitioner=partitioner_from_options())
     solver = ep_from_options(mesh)
     points = np.array([[x1, h / 2, h / 2], [x2, h / 2, h / 2]])
     recorder = ProbeRecorder(solver, points, name="cv probes")

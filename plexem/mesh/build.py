@@ -1,8 +1,9 @@
 """Creating, labelling and distributing DMPlex meshes.
 
 Every mesh is built serially on rank 0 (the other ranks hold an empty DMPlex), labelled
-there, then distributed by a graph partitioner chosen from PETSc's options
-(``-petscpartitioner_type``, ptscotch by default when PETSc has it).
+there, then distributed by the graph partitioner the builder is given (``partitioner``;
+default: parmetis or ptscotch, whichever PETSc has).  Experiments read it from
+``-petscpartitioner_type`` (plexem.mesh.options.partitioner_from_options).
 """
 
 import numpy as np
@@ -18,27 +19,28 @@ PETSc = init()
 BOX_GENERATOR = "plexem.mesh.build.create_box 1"
 
 
-def _default_partitioner():
+def default_partitioner():
+    """The graph partitioner of a builder not told one: parmetis or ptscotch, whichever PETSc
+    has, else PETSc's simple one."""
     for name in ("parmetis", "ptscotch"):
         if PETSc.Sys.hasExternalPackage(name):
             return name
     return "simple"
 
 
-def distribute(dm, overlap=0):
-    """Distribute ``dm`` in place with the partitioner from the options database.
+def distribute(dm, overlap=0, partitioner=None):
+    """Distribute ``dm`` in place with the graph partitioner ``partitioner`` (a
+    PetscPartitionerType name; None: default_partitioner()).  Labels travel with the points.
+    Returns ``dm``.
 
-    The partitioner type comes from ``-petscpartitioner_type`` (default: parmetis or
-    ptscotch, whichever PETSc has).  Labels travel with the points.  Returns ``dm``.
+    As every PETSc object, the partitioner then takes its -petscpartitioner_* options
+    (PetscPartitionerSetFromOptions): a -petscpartitioner_type given overrides
+    ``partitioner``, which is why experiments pass that option's value.
     """
-    from plexem.options import get_string
-
-    # Read (and so mark as used) the partitioner option on one rank too.
-    kind = get_string("petscpartitioner_type", _default_partitioner())
     if dm.comm.getSize() == 1:
         return dm
-    PETSc.Options().setValue("petscpartitioner_type", kind)
     part = dm.getPartitioner()
+    part.setType(partitioner or default_partitioner())
     part.setFromOptions()
     dm.distribute(overlap=overlap)
     return dm
@@ -86,8 +88,9 @@ def label_points(dm, name, points):
 
 
 def create_box(faces, lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0), comm=None,
-               distribute_mesh=True, name="box", check=True):
-    """A structured box of hexahedra with ``faces`` = (nx, ny, nz) cells.
+               distribute_mesh=True, name="box", check=True, partitioner=None):
+    """A structured box of hexahedra with ``faces`` = (nx, ny, nz) cells, distributed with
+    ``partitioner`` (see distribute).
 
     The six faces carry the labels xmin, xmax, ymin, ymax, zmin, zmax.
     """
@@ -113,7 +116,7 @@ def create_box(faces, lower=(0.0, 0.0, 0.0), upper=(1.0, 1.0, 1.0), comm=None,
             plane = upper[axis] if side else lower[axis]
             label_points(dm, lname, bfaces[np.abs(cent[:, axis] - plane) < tol])
     if distribute_mesh:
-        distribute(dm)
+        distribute(dm, partitioner=partitioner)
     mesh = Mesh(dm, name=name, check=check)
     mesh.generator = f"{BOX_GENERATOR} {'x'.join(map(str, faces))}"
     return mesh

@@ -360,7 +360,7 @@ def write_ellipsoid_msh(shell, path, arrays=None):
     return len(hexes)
 
 
-def create_ellipsoid(shell, comm=None, msh_path=None, name="ellipsoid"):
+def create_ellipsoid(shell, comm=None, msh_path=None, name="ellipsoid", partitioner=None):
     """The mesh of ``shell`` (an EllipsoidShell), distributed over ``comm``.
 
     Labels: faces ``endo``, ``epi``, ``base``; cells ``myocardium``.  ``msh_path``: also
@@ -388,7 +388,8 @@ def create_ellipsoid(shell, comm=None, msh_path=None, name="ellipsoid"):
         cells = {"myocardium": np.arange(len(hexes))}
     else:
         points = hexes = faces = cells = None
-    mesh = mesh_from_arrays(hexes, points, cells, faces, comm=comm, name=name)
+    mesh = mesh_from_arrays(hexes, points, cells, faces, comm=comm, name=name,
+                            partitioner=partitioner)
     require_ventricle_labels(mesh)
     mesh.shell = shell
     mesh.generator = GENERATOR

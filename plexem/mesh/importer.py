@@ -35,7 +35,7 @@ _VTK_EXTENSIONS = (".vtu", ".vtk")
 _ALL_HEX = "plexem needs all-hexahedral meshes (8-node hexahedra)"
 
 
-def read_mesh(path, comm=None, name=None, check=True):
+def read_mesh(path, comm=None, name=None, check=True, partitioner=None):
     """Read an all-hexahedral mesh file into a distributed :class:`Mesh`.
 
     ``path`` is read on rank 0 only (with meshio); ``name`` defaults to the file's stem.
@@ -44,7 +44,7 @@ def read_mesh(path, comm=None, name=None, check=True):
     where it has no points.  ``check`` runs the Mesh's Jacobian check, so an inverted cell
     raises MeshError naming it.  Raises MeshError on every rank if the file is missing or
     unreadable, holds no hexahedra or other 3D cells, or a group's quadrilaterals are not
-    faces of the hexahedra.
+    faces of the hexahedra.  ``partitioner``: see plexem.mesh.build.distribute.
     """
     comm = comm or PETSc.COMM_WORLD
     mpi = comm.tompi4py()
@@ -62,13 +62,13 @@ def read_mesh(path, comm=None, name=None, check=True):
     else:
         hexes, coords, cell_groups, face_groups, file_points = (None,) * 5
     mesh = _mesh_from_groups(hexes, coords, cell_groups, face_groups, file_points, comm,
-                             name, check, path)
+                             name, check, path, partitioner)
     mesh.generator = f"file {os.path.basename(path)}"
     return mesh
 
 
 def mesh_from_arrays(hexes, coords, cell_groups=None, face_groups=None, comm=None,
-                     name="mesh", check=True):
+                     name="mesh", check=True, partitioner=None):
     """A distributed :class:`Mesh` from arrays held by rank 0 (other ranks pass None).
 
     ``hexes`` (n x 8, VTK order) index ``coords`` (m x 3); ``cell_groups`` maps a label
@@ -76,6 +76,7 @@ def mesh_from_arrays(hexes, coords, cell_groups=None, face_groups=None, comm=Non
     vertex indices, any order).  Labels get value 1 on their cells or faces and exist on
     every rank.  Raises MeshError on every rank if a quadrilateral is not a face of the
     hexahedra.  The generators of plexem.mesh build their meshes through it.
+    ``partitioner``: see plexem.mesh.build.distribute.
     """
     comm = comm or PETSc.COMM_WORLD
     cells, faces = None, None
@@ -90,11 +91,12 @@ def mesh_from_arrays(hexes, coords, cell_groups=None, face_groups=None, comm=Non
             quads = (face_groups or {}).get(g)
             quads = None if quads is None else np.asarray(quads, dtype=np.int64)
             faces[g] = None if quads is None else (quads, quads)
-    return _mesh_from_groups(hexes, coords, cells, faces, coords, comm, name, check, name)
+    return _mesh_from_groups(hexes, coords, cells, faces, coords, comm, name, check, name,
+                             partitioner)
 
 
 def _mesh_from_groups(hexes, coords, cell_groups, face_groups, file_points, comm, name,
-                      check, where):
+                      check, where, partitioner):
     """The DMPlex of rank 0's arrays (read_mesh's and mesh_from_arrays' common part),
     labelled and distributed; ``where`` names the source in messages."""
     mpi = comm.tompi4py()
@@ -115,7 +117,7 @@ def _mesh_from_groups(hexes, coords, cell_groups, face_groups, file_points, comm
         dm.createLabel(lname)
         if rank0:
             label_points(dm, lname, points[lname])
-    distribute(dm)
+    distribute(dm, partitioner=partitioner)
     for lname in names:
         if not dm.hasLabel(lname):  # in case distribution leaves out a label empty here
             dm.createLabel(lname)

@@ -16,13 +16,14 @@
     -ellipsoid_base b               truncation plane (coordinate along the long axis)
     -ellipsoid_axis x|y|z           long axis;  -ellipsoid_layers n  cells through the wall
     -ellipsoid_msh path             keep the generated gmsh file there
-Partitioning: -petscpartitioner_type (see plexem.mesh.build.distribute).
+Partitioning: -petscpartitioner_type (default: parmetis or ptscotch, whichever PETSc has;
+partitioner_from_options), passed to the builders (plexem.mesh.build.distribute).
 ``refinement`` k halves the cell size k times (box: faces * 2^k, ring: size / 2^k); a file
 mesh cannot be refined that way.
 """
 
 from plexem import options
-from plexem.mesh.build import create_box
+from plexem.mesh.build import create_box, default_partitioner
 from plexem.mesh.core import MeshError
 
 MESH_TYPES = ("box", "ring", "file", "ellipsoid")
@@ -31,24 +32,26 @@ MESH_TYPES = ("box", "ring", "file", "ellipsoid")
 def mesh_from_options(refinement=0, prefix="mesh_", default_type="box"):
     """Build (and distribute) the mesh described by the options."""
     kind = options.get_string(prefix + "type", default_type, choices=MESH_TYPES)
+    partitioner = partitioner_from_options()
     scale = 2 ** refinement
     if kind == "box":
         faces = options.get_int_list(prefix + "box_faces", [8, 8, 8], length=3, minimum=1)
         lower = options.get_real_list(prefix + "box_lower", [0.0, 0.0, 0.0], length=3)
         upper = options.get_real_list(prefix + "box_upper", [1.0, 1.0, 1.0], length=3)
-        return create_box([f * scale for f in faces], lower, upper)
+        return create_box([f * scale for f in faces], lower, upper, partitioner=partitioner)
     if kind == "ring":
         from plexem.mesh.ring import RING_LAYOUTS, create_ring
 
         size = options.get_real(prefix + "size", 0.0625, positive=True)
         layout = options.get_string(prefix + "ring_layout", "polar",
                                     choices=RING_LAYOUTS)
-        return create_ring(size=size / scale, layout=layout)
+        return create_ring(size=size / scale, layout=layout, partitioner=partitioner)
     if kind == "ellipsoid":
         from plexem.mesh.ellipsoid import create_ellipsoid
 
         return create_ellipsoid(ellipsoid_from_options(prefix, refinement),
-                                msh_path=options.get_string("ellipsoid_msh"))
+                                msh_path=options.get_string("ellipsoid_msh"),
+                                partitioner=partitioner)
     path = options.get_string(prefix + "file")
     if not path:
         raise MeshError(f"-{prefix}type file needs -{prefix}file PATH")
@@ -57,7 +60,13 @@ def mesh_from_options(refinement=0, prefix="mesh_", default_type="box"):
                         "for a convergence study")
     from plexem.mesh.importer import read_mesh
 
-    return read_mesh(path)
+    return read_mesh(path, partitioner=partitioner)
+
+
+def partitioner_from_options():
+    """-petscpartitioner_type: the graph partitioner that distributes the mesh (read on
+    every rank, so a serial run uses the option too)."""
+    return options.get_string("petscpartitioner_type", default_partitioner())
 
 
 def ellipsoid_from_options(prefix="mesh_", refinement=0):

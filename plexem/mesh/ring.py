@@ -150,7 +150,7 @@ def ring_arrays(size=0.0625, height=0.25, inner_radius=0.25, outer_radius=0.5,
 
 
 def create_ring(size=0.0625, comm=None, height=0.25, inner_radius=0.25, outer_radius=0.5,
-                msh_path=None, layout="polar"):
+                msh_path=None, layout="polar", partitioner=None):
     """The ring mesh named 'ring', distributed over ``comm``.
 
     Hexahedra of edge length about ``size`` (``ring_divisions``: halving ``size`` gives
@@ -183,7 +183,7 @@ def create_ring(size=0.0625, comm=None, height=0.25, inner_radius=0.25, outer_ra
         dm.createLabel(name)
     if mpi.rank == 0:
         _label_ring(dm, height, inner_radius, outer_radius)
-    distribute(dm)
+    distribute(dm, partitioner=partitioner)
     mesh = Mesh(dm, name="ring")
     mesh.generator = ring_generator(layout)
     return mesh
