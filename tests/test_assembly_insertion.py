@@ -347,6 +347,36 @@ def test_insertion_map_matches_the_searched_csr_path_bitwise(mesh, name, monkeyp
     assert mat.norm() > 0
 
 
+@pytest.mark.parametrize("name", ["scalar", "vector_dirichlet", "q1_vector_p0"])
+def test_public_insertion_map_is_the_map_of_the_loops(mesh, name):
+    """assembly.insertion_map (which the EP solver's compiled loops use) is the map the
+    Jacobian loops of a Form build, entry for entry, and refuses a pattern that lacks an
+    element entry."""
+    space, form, diagonal = _case(name, mesh)
+    u = _state(space)
+    mat = space.create_matrix()
+    form.assemble_jacobian(u, mat, diagonal=diagonal)
+    loops_map = assembly._CSRMaps.of(mat).element_maps[form]
+    public = assembly.insertion_map(mat, space.cell_dofs)
+    assert _everywhere(np.array_equal(public, loops_map) and public.dtype == loops_map.dtype)
+    faces = Form(space, None, None, boundary=[("xmax", None, _robin_jacobian)])
+    with pytest.raises(ValueError, match="not in the matrix's nonzero pattern"):
+        assembly.insertion_map(_face_pattern(space, faces, u), space.cell_dofs)
+
+
+def _face_pattern(space, faces, u):
+    """An AIJ matrix of the space's layout holding only what the face Jacobian touches."""
+    ref = space.create_matrix()
+    lgmap = ref.getLGMap()[0]
+    mat = PETSc.Mat().createAIJ(ref.getSizes(), bsize=ref.getBlockSize(), nnz=(100, 100),
+                                comm=ref.getComm())
+    mat.setLGMap(lgmap, lgmap)
+    mat.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+    mat.setUp()
+    faces.assemble_jacobian(u, mat)
+    return mat
+
+
 def test_csr_path_with_another_state_and_wrapper(mesh, paths):
     """A different u gives the MatSetValuesLocal matrix at that u, also through another
     petsc4py wrapper of the same matrix (as TS callbacks receive)."""

@@ -297,16 +297,44 @@ def _insertion_map_of(form, csr, arrays):
     hence a new insertion map); None if an element entry is not in the pattern."""
     maps = csr.element_maps
     if form not in maps:
-        ia_d, ja_d, _, ia_o, ja_o, _ = arrays
-        ndof = form.space.cell_dofs.shape[1]
-        big = max(len(ja_d), len(ja_o)) >= np.iinfo(np.int32).max - 2
-        pos = np.empty((len(form.cells), ndof * ndof), dtype=np.int64 if big else np.int32)
-        ok = loops.build_insertion_map(form.cells, form.space.cell_dofs, csr.rowl, csr.cold,
-                                       csr.colo, ia_d, ja_d, ia_o, ja_o, pos) == 0
-        if ok:
-            pos.flags.writeable = False  # the loops' one signature (loops.NO_MAP)
-        maps[form] = pos if ok else None
+        maps[form] = _build_insertion_map(form.cells, form.space.cell_dofs, csr, arrays)
     return maps[form]
+
+
+def _build_insertion_map(cells, cell_dofs, csr, arrays):
+    """loops.build_insertion_map of ``cells`` into the CSR blocks ``arrays`` (read-only:
+    the loops' one signature, loops.NO_MAP), or None if an entry is not in the pattern."""
+    ia_d, ja_d, _, ia_o, ja_o, _ = arrays
+    ndof = cell_dofs.shape[1]
+    big = max(len(ja_d), len(ja_o)) >= np.iinfo(np.int32).max - 2
+    pos = np.empty((len(cells), ndof * ndof), dtype=np.int64 if big else np.int32)
+    if loops.build_insertion_map(cells, cell_dofs, csr.rowl, csr.cold, csr.colo, ia_d, ja_d,
+                                 ia_o, ja_o, pos):
+        return None
+    pos.flags.writeable = False
+    return pos
+
+
+def insertion_map(mat, cell_dofs):
+    """Where each element matrix entry goes in the CSR values of the assembled seqaij or
+    mpiaij ``mat`` (the map the Jacobian loops use, loops.INSERT_MAP):
+    ``pos[c, i * ndof + j]`` for entry (i, j) of cell c, whose local dofs (indices of the
+    matrix's local-to-global map) are ``cell_dofs[c]``, is its position in the values of
+    the diagonal block Ad, or -(position in the off-diagonal block Ao) - 2, or -1 in a row
+    owned by another rank or a column of a constrained dof.  Read-only; valid while the
+    nonzero pattern is unchanged.  Raises ValueError if an entry of an owned row is not in
+    the pattern.
+    """
+    csr = _CSRMaps(mat)
+    cells = np.arange(cell_dofs.shape[0], dtype=np.int64)
+    with contextlib.ExitStack() as stack:
+        arrays = stack.enter_context(CSRArrays(csr.ad))
+        arrays += (stack.enter_context(CSRArrays(csr.ao)) if csr.ao is not None
+                   else csr.empty)
+        pos = _build_insertion_map(cells, np.ascontiguousarray(cell_dofs), csr, arrays)
+    if pos is None:
+        raise ValueError("an element matrix entry is not in the matrix's nonzero pattern")
+    return pos
 
 
 def _diagonal_arrays(diagonal):

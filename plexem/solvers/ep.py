@@ -77,7 +77,7 @@ import numpy as np
 from mpi4py import MPI
 
 from plexem import options
-from plexem.fem.assembly import Aux, Form
+from plexem.fem.assembly import Aux, Form, insertion_map
 from plexem.fem.reference import XI_NODES, gauss_1d
 from plexem.fem.space import Field, FunctionSpace
 from plexem.fem.standard import mass_first_jacobian, unit_source_first
@@ -166,9 +166,11 @@ def _congruence(g, A, w):
 
 @numba.njit(inline="always")
 def _scatter(c, ke, pos, ad, ao, ghost_vals, gk):
-    """Adds cell c's element matrix ke (8 x 8) into the CSR values: pos[c, 8 i + j] >= 0 in
-    ad, -(k + 2) at k in ao, -1 for a row owned by another rank.  A cell with such rows
-    copies them to ghost_vals[gk] (its other rows zero) and returns gk + 1, else gk."""
+    """Adds cell c's element matrix ke (8 x 8) into the CSR values through its row of the
+    insertion map (plexem.fem.assembly.insertion_map): pos[c, 8 i + j] >= 0 in ad,
+    -(k + 2) at k in ao, -1 for a row owned by another rank (the v space has no
+    constraints).  A cell with such rows copies them to ghost_vals[gk] (its other rows
+    zero) and returns gk + 1, else gk."""
     ghost = False
     for i in range(8):
         for j in range(8):
@@ -307,46 +309,6 @@ def _nonlinear_residual(cell_dofs, lex, bd, ptens, k, vloc, rloc):
             u[4 * c + 2], u[4 * c + 3] = _line_t(bd, w1, v1, e1)
         for i in range(8):
             rloc[dofs[lex[i]]] += u[i]
-
-
-_MISSING = -(2 ** 62)
-
-
-@numba.njit(cache=True)
-def _cell_positions(cell_dofs, rowl, cold, colo, iad, jad, iao, jao):
-    """pos[c, 8 i + j]: where entry (i, j) of cell c's element matrix goes: k >= 0 the value
-    index in the diagonal block, -(k + 2) the value index in the off-diagonal block, -1 a
-    row owned by another rank; _MISSING if the entry is missing from the pattern."""
-    nc = cell_dofs.shape[0]
-    pos = np.empty((nc, 64), dtype=np.int64)
-    for c in range(nc):
-        for i in range(8):
-            r = rowl[cell_dofs[c, i]]
-            for j in range(8):
-                lj = cell_dofs[c, j]
-                if r < 0:
-                    pos[c, 8 * i + j] = -1
-                    continue
-                found = _MISSING
-                if cold[lj] >= 0:
-                    col = cold[lj]
-                    lo, hi = iad[r], iad[r + 1]
-                    while lo < hi:
-                        mid = (lo + hi) // 2
-                        if jad[mid] < col:
-                            lo = mid + 1
-                        else:
-                            hi = mid
-                    if lo < iad[r + 1] and jad[lo] == col:
-                        found = lo
-                elif colo[lj] >= 0:  # (compressed columns of Ao need not be sorted)
-                    col = colo[lj]
-                    for m in range(iao[r], iao[r + 1]):
-                        if jao[m] == col:
-                            found = -(m + 2)
-                            break
-                pos[c, 8 * i + j] = found
-    return pos
 
 
 @numba.njit(cache=True, fastmath=True)
@@ -851,33 +813,11 @@ class EPSolver:
     def _setup_insertion(self, mat):
         """Positions of every element entry in the CSR blocks of the v pattern (which M, K0
         and J_v share: copies of the first matrix's pattern) and the cells with ghost rows."""
-        ad, ao, garray = self._blocks(mat)
-        lg = np.asarray(mat.getLGMap()[0].getIndices(), dtype=np.int64)
-        rstart, rend = mat.getOwnershipRange()
-        owned = (lg >= rstart) & (lg < rend)
-        rowl = np.where(owned, lg - rstart, -1)
-        cold = np.where(owned, lg - rstart, -1)
-        colo = np.full(len(lg), -1, dtype=np.int64)
-        if len(garray):
-            at = np.searchsorted(garray, lg)
-            hit = at < len(garray)
-            hit[hit] = garray[at[hit]] == lg[hit]
-            hit &= ~owned
-            colo[hit] = at[hit]
-        empty = np.zeros(1, dtype=PETSc.IntType)
-        with CSRArrays(ad) as (iad, jad, _):
-            if ao is not None:
-                with CSRArrays(ao) as (iao, jao, _):
-                    pos = _cell_positions(self.vspace.cell_dofs, rowl, cold, colo, iad, jad,
-                                          iao, jao)
-            else:
-                pos = _cell_positions(self.vspace.cell_dofs, rowl, cold, colo, iad, jad,
-                                      empty, empty)
-        assert not (pos == _MISSING).any(), "an element entry is missing from the v pattern"
+        pos = insertion_map(mat, self.vspace.cell_dofs)
         self._pos = pos
         self._ghost_cells = np.flatnonzero((pos == -1).any(axis=1))
         self._ghost_vals = np.zeros((len(self._ghost_cells), 8, 8))
-        self._pattern = (ad, ao, garray)
+        self._pattern = self._blocks(mat)
         if self.mass is not None:
             self._check_pattern(self.mass)
 
