@@ -8,21 +8,30 @@ import pytest
 from plexem.fem.assembly import Form, integrate
 from plexem.fem.reference import XI_NODES, Quadrature, gauss_hex, q1_basis
 from plexem.fem.space import DirichletBC, Field, FunctionSpace
-from plexem.fem.standard import (
-    laplace_jacobian,
-    laplace_residual,
-    mass_jacobian,
-    unit,
-    unit_face,
-)
+from plexem.fem.standard import laplace_jacobian, laplace_residual, unit
 from plexem.fem.taylor import taylor_test
 from plexem.mesh.build import create_box
 from plexem.mesh.core import BOX_FACE_NAMES
 from plexem.physics import poisson
+from plexem.physics.kernel_blocks import zero_jacobian_blocks
 
 pytestmark = pytest.mark.parallel
 
 LOWER, UPPER = (0.0, -1.0, 0.5), (2.0, 0.5, 1.25)
+
+
+@numba.njit(cache=True)
+def mass_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
+    """g0 = I: the consistent mass matrix of every component."""
+    zero_jacobian_blocks(g0, g1, g2, g3)
+    for c in range(g0.shape[0]):
+        g0[c, c] = 1.0
+
+
+@numba.njit(cache=True)
+def unit_face(u, gu, a, ga, x, n, k):
+    """1 on faces: integrates to the area of a boundary label."""
+    return 1.0
 
 
 @pytest.fixture(scope="module")

@@ -10,14 +10,6 @@ from plexem.physics.kernel_blocks import zero_jacobian_blocks, zero_residual_blo
 
 
 @numba.njit(cache=True)
-def mass_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
-    """g0 = I: the consistent mass matrix of every component."""
-    zero_jacobian_blocks(g0, g1, g2, g3)
-    for c in range(g0.shape[0]):
-        g0[c, c] = 1.0
-
-
-@numba.njit(cache=True)
 def laplace_residual(u, gu, a, ga, x, k, f0, f1):
     """f1 = grad u: the residual of -div(grad u) = 0 for every component."""
     for c in range(f0.shape[0]):
@@ -38,12 +30,6 @@ def laplace_jacobian(u, gu, a, ga, x, k, g0, g1, g2, g3):
 @numba.njit(cache=True)
 def unit(u, gu, a, ga, x, k):
     """1: integrates to the volume (cells) or the area (faces)."""
-    return 1.0
-
-
-@numba.njit(cache=True)
-def unit_face(u, gu, a, ga, x, n, k):
-    """1 on faces: integrates to the area of a boundary label."""
     return 1.0
 
 

@@ -46,7 +46,6 @@ _KINDS = {
     6: ("Tensor", 9, "symmetric tensor"),
     9: ("Tensor", 9, "tensor"),
 }
-_STORED_COMPONENTS = {"Scalar": 1, "Vector": 3, "Tensor": 9}
 
 # Row-major 3x3 tensor from (xx, yy, zz, xy, yz, xz).
 SYM_TO_FULL = np.array([0, 3, 5, 3, 1, 4, 5, 4, 2])

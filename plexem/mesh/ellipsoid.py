@@ -149,10 +149,6 @@ class EllipsoidShell:
         """Unit vector of the centreline from apex to base, in mesh coordinates (k0)."""
         return self.rotation()[:, 2].copy()
 
-    def apex_base(self):
-        """Long-axis coordinates of the epicardial apex and of the base plane."""
-        return -self.epi[1], self.base
-
 
 def _libm(func, *args):
     """``func`` of the math module elementwise over broadcast arrays.

@@ -17,7 +17,6 @@ from plexem.physics.kernel_blocks import zero_jacobian_blocks, zero_residual_blo
 
 SHIFT = len(DIFFUSION.names)
 MASS = SHIFT + 1
-NUM_CONSTANTS = SHIFT + 2
 
 
 @numba.njit(cache=True)
