@@ -11,8 +11,9 @@ from mpi4py import MPI
 
 from plexem.fem.taylor import taylor_test
 from plexem.mesh.build import create_box
+from plexem.petsc import snes_get_lag_jacobian, snes_set_lag_jacobian
 from plexem.physics.diffusion import DIFFUSION
-from plexem.solvers.ep import EPSolver, snes_get_lag_jacobian, snes_set_lag_jacobian
+from plexem.solvers.ep import EPSolver
 from plexem.solvers.stimulus import Pulse
 
 TIGHT = {"ep_ksp_rtol": "1e-13", "ep_ksp_atol": "1e-30", "ep_snes_linf_atol": "1e-14",

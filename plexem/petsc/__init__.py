@@ -280,3 +280,20 @@ def snes_set_lag_preconditioner(snes, lag):
         return
     err = libpetsc().SNESSetLagPreconditioner(ctypes.c_void_p(snes.handle), int_ctype()(lag))
     check_error(err, f"SNESSetLagPreconditioner({lag})")
+
+
+def snes_set_lag_jacobian(snes, lag, persists=False):
+    """SNESSetLagJacobian and SNESSetLagJacobianPersists (petsc4py 3.18 wraps neither)."""
+    handle = ctypes.c_void_p(snes.handle)
+    check_error(libpetsc().SNESSetLagJacobian(handle, int_ctype()(lag)),
+                "SNESSetLagJacobian")
+    check_error(libpetsc().SNESSetLagJacobianPersists(handle, ctypes.c_int(1 if persists else 0)),
+                "SNESSetLagJacobianPersists")
+
+
+def snes_get_lag_jacobian(snes):
+    """SNESGetLagJacobian."""
+    lag = int_ctype()(0)
+    check_error(libpetsc().SNESGetLagJacobian(ctypes.c_void_p(snes.handle), ctypes.byref(lag)),
+                "SNESGetLagJacobian")
+    return int(lag.value)

@@ -70,8 +70,6 @@ Options (prefix ep_, plus PETSc's own -ep_ts_*, -ep_snes_*, -ep_ksp_*, -ep_pc_*)
   -ep_jacobian_assembly compiled|generic  how J_v is assembled (consistent mass)
 """
 
-import ctypes
-
 import numba
 import numpy as np
 from mpi4py import MPI
@@ -81,7 +79,13 @@ from plexem.fem.assembly import Aux, Form, insertion_map
 from plexem.fem.reference import XI_NODES, gauss_1d
 from plexem.fem.space import Field, FunctionSpace
 from plexem.fem.standard import mass_first_jacobian, unit_source_first
-from plexem.petsc import CSRArrays, aij_blocks, init, int_ctype, libpetsc, register_imex_euler
+from plexem.petsc import (
+    CSRArrays,
+    aij_blocks,
+    init,
+    register_imex_euler,
+    snes_set_lag_jacobian,
+)
 from plexem.physics import monodomain
 from plexem.physics.cell_model import KARMA_ACTIVATION
 from plexem.physics.diffusion import (
@@ -106,26 +110,6 @@ CONSISTENT_MASS_TYPES = ("ars111", "1bee", "l2", "ars122")
 def parameter_values(pset):
     """{name: value} of a ParameterSet from its -<prefix><name> options."""
     return {n: options.get_real(pset.prefix + n, pset.defaults[n]) for n in pset.names}
-
-
-def _petsc_call(name, *args):
-    err = getattr(libpetsc(), name)(*args)
-    if err:
-        raise RuntimeError(f"{name} failed with PETSc error {err}")
-
-
-def snes_set_lag_jacobian(snes, lag, persists=False):
-    """SNESSetLagJacobian and SNESSetLagJacobianPersists (petsc4py 3.18 wraps neither)."""
-    handle = ctypes.c_void_p(snes.handle)
-    _petsc_call("SNESSetLagJacobian", handle, int_ctype()(lag))
-    _petsc_call("SNESSetLagJacobianPersists", handle, ctypes.c_int(1 if persists else 0))
-
-
-def snes_get_lag_jacobian(snes):
-    """SNESGetLagJacobian."""
-    lag = int_ctype()(0)
-    _petsc_call("SNESGetLagJacobian", ctypes.c_void_p(snes.handle), ctypes.byref(lag))
-    return int(lag.value)
 
 
 # -- compiled loops ---------------------------------------------------------------------------
