@@ -13,6 +13,7 @@ EXPERIMENTS = {
     "lv_fibres": "plexem.experiments.lv_fibres",
     "mms_ring": "plexem.experiments.mms_ring",
     "beam": "plexem.experiments.beam",
+    "electromechanics": "plexem.experiments.electromechanics",
 }
 
 

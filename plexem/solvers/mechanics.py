@@ -62,6 +62,7 @@ from plexem import options
 from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
+from plexem.fem.fields import gradients_at_points
 from plexem.fem.space import ORDERINGS, DirichletBC, Field, FunctionSpace, NormalBC
 from plexem.petsc import init, libpetsc, snes_get_lag_preconditioner, snes_set_lag_preconditioner
 from plexem.physics import hyperelasticity as he
@@ -171,6 +172,7 @@ class MechanicsSolver(NonlinearSolver):
         self.load_factor = 1.0
         self.body_load = None
         self.load_path = None
+        self._activation_start = None  # set by advance while it solves
         self._check_fibres(fibres)
         self._xi_full = np.zeros(mesh.num_vertices)
         dirichlet = self._dirichlet_conditions()
@@ -230,15 +232,28 @@ class MechanicsSolver(NonlinearSolver):
         if self.linf_atol > 0 or self.linf_rtol > 0:
             self.snes.setConvergenceTest(self._converged)
         self._setup_fieldsplit()
-        # Reuse of the preconditioner over Newton iterations (-mech_snes_lag_preconditioner):
-        # a linear solve that fails with a stale one is retried with a fresh one (solve).
+        # Reuse of the preconditioner over Newton iterations (-mech_snes_lag_preconditioner
+        # k, with ..._persists across solves): decided here, not by PETSc's counter, so that
+        # the decision is part of the solver's state (module doc, "Preconditioner reuse").
         self.lag_preconditioner = snes_get_lag_preconditioner(self.snes)
-        if self.lag_preconditioner == -2:  # built once, then never (PETSc makes it -1)
+        if self.lag_preconditioner == -2:  # built once, then never
             self.lag_preconditioner = -1
+        self.lag_preconditioner_persists = options.get_bool(
+            prefix + "snes_lag_preconditioner_persists", False)
         self._keep_fnorm0 = False
         self.preconditioner_rebuilds = 0
+        self.preconditioner_builds = 0
+        self._pc_built = False
+        self._pc_age = 0
+        self._pc_refresh = False
         if self.lag_preconditioner != 1:
+            snes_set_lag_preconditioner(self.snes, -1)
             self.snes.setUpdate(self._newton_update)
+        # The time loop's state (advance): the last two equilibria and their times, and the
+        # activation of the last one.
+        self._xi_solved = np.zeros(mesh.num_vertices)
+        self._previous = None
+        self._times = []
         self.solution = self.space.create_global_vec()
         self.solution.zeroEntries()
         self._last_good_factor = 0.0
@@ -315,8 +330,11 @@ class MechanicsSolver(NonlinearSolver):
 
     def _value_factor(self):
         """What the body load and the Dirichlet / normal-displacement values are scaled by:
-        the load factor, or 1 along a load path (set_load_path), which sets them itself."""
-        return 1.0 if self.load_path is not None else self.load_factor
+        the load factor, or 1 along a load path (set_load_path), which sets them itself,
+        and in ``advance``, where the factor moves the activation only."""
+        if self.load_path is not None or self._activation_start is not None:
+            return 1.0
+        return self.load_factor
 
     def _boundary_forms(self):
         forms = []
@@ -349,13 +367,19 @@ class MechanicsSolver(NonlinearSolver):
         lam = self.load_factor
         if self.load_path is not None:
             self.load_path(lam)
+        loads = 1.0 if self._activation_start is not None else lam
         for bc, k in self._boundary_constants:
             if bc.kind == "pressure":
                 v = bc.value(t if t is not None else lam) if callable(bc.value) else bc.value
-                k[0] = (1.0 if callable(bc.value) else lam) * float(v)
+                k[0] = (1.0 if callable(bc.value) else loads) * float(v)
             elif bc.kind == "traction":
-                k[:] = lam * np.broadcast_to(np.asarray(bc.value, dtype=float), (3,))
-        self._xi_aux[:, 0] = lam * self._xi_full
+                k[:] = loads * np.broadcast_to(np.asarray(bc.value, dtype=float), (3,))
+        if self._activation_start is not None:
+            # advance: from the last equilibrium's activation to the new one.
+            start = self._activation_start
+            self._xi_aux[:, 0] = start + lam * (self._xi_full - start)
+        else:
+            self._xi_aux[:, 0] = lam * self._xi_full
         if self._fibres_nodal:
             self.aux.nodal[:, 0] = self._xi_aux[:, 0]
         self.space.update_dirichlet()
@@ -508,7 +532,7 @@ class MechanicsSolver(NonlinearSolver):
                                  f"({self.mesh.num_vertices}), got {xi.shape}")
         self._xi_full[:] = xi
 
-    def solve(self, t=None, where=""):
+    def solve(self, t=None, where="", predictor=None):
         """Solve for the full loads, in ``-mech_load_steps`` steps from the last solution,
         halving a step that fails (Newton divergence or an inverted element) up to
         ``-mech_max_step_cuts`` times (a linear solve that failed with a lagged, stale
@@ -516,8 +540,9 @@ class MechanicsSolver(NonlinearSolver):
         raises SolverDivergedError naming step, factor and residual history.  Returns the
         total Newton iterations, those of failed attempts included (``newton_iterations``:
         per converged step, a resumed attempt's included; ``failed_newton_iterations``: per
-        failed attempt)."""
-        steps = self.load_steps
+        failed attempt).  ``predictor``: a Vec to start the first attempt from (instead of
+        the last solution, which a failed attempt goes back to)."""
+        steps = 1 if self._activation_start is not None else self.load_steps
         start = self._last_good_factor if self._last_good_factor < 1.0 else 0.0
         if start == 0.0 and steps == 1:
             targets = [1.0]
@@ -530,6 +555,8 @@ class MechanicsSolver(NonlinearSolver):
         # extrapolation (a secant predictor), which saves most of the Newton iterations of
         # a continuation; a step that failed restarts from the last converged state.
         converged = [(lam_prev, good)]
+        if predictor is not None:
+            predictor.copy(self.solution)
         self.newton_iterations = []
         self.failed_newton_iterations = []
         self.ksp_iterations = []
@@ -572,9 +599,8 @@ class MechanicsSolver(NonlinearSolver):
                     # A lagged preconditioner (-mech_snes_lag_preconditioner: a factorisation
                     # reused over Newton iterations) went stale: Newton goes on from its
                     # last iterate (accepted, so admissible) with a fresh one before the
-                    # step is halved.  (-2: rebuild at the next Jacobian; the update hook
-                    # restores the lag after that iteration.)
-                    snes_set_lag_preconditioner(self.snes, -2)
+                    # step is halved.
+                    self.refresh_preconditioner()
                     self.preconditioner_rebuilds += 1
                     resume = True
                     carried += failed  # part of this step's Newton iterations
@@ -582,6 +608,7 @@ class MechanicsSolver(NonlinearSolver):
                 self.failed_newton_iterations.append(failed + carried)
                 carried = 0
                 good.copy(self.solution)
+                self.refresh_preconditioner()
                 cuts += 1
                 if cuts > self.max_step_cuts:
                     why = " (an element inverted)" if self._inverted else ""
@@ -595,15 +622,124 @@ class MechanicsSolver(NonlinearSolver):
         self._last_good_factor = 1.0
         return total
 
+    # -- the time loop --------------------------------------------------------------------
+    def advance(self, t, where=""):
+        """The equilibrium for the activation set now (set_activation), at time t, from the
+        last one: Newton starts from the linear extrapolation in time of the last two
+        equilibria (from the last one at the first two calls), in one step; a step that
+        fails is cut by moving the activation from the last equilibrium's to the new one in
+        halved steps (-mech_max_step_cuts), the loads staying at their full value.  The
+        preconditioner is reused across calls as -mech_snes_lag_preconditioner[_persists]
+        says.  Returns the Newton iterations (``solve``)."""
+        t = float(t)
+        if self._times and not t > self._times[-1]:
+            raise MechanicsError(f"{self.prefix}: advance to t = {t:g} after t = "
+                                 f"{self._times[-1]:g}: the times must increase")
+        last = self.solution.copy()
+        predictor = None
+        if self._previous is not None and len(self._times) == 2:
+            (t0, t1) = self._times
+            predictor = last.copy()
+            predictor.axpy((t - t1) / (t1 - t0), last - self._previous)
+        self._activation_start = self._xi_solved
+        self._last_good_factor = 1.0
+        try:
+            its = self.solve(t=t, where=where, predictor=predictor)
+        finally:
+            self._activation_start = None
+            if predictor is not None:
+                predictor.destroy()
+        self._xi_solved = self._xi_full.copy()
+        if self._previous is not None:
+            self._previous.destroy()
+        self._previous = last
+        self._times = (self._times + [t])[-2:]
+        return its
+
+    def deformation_gradients(self):
+        """F = I + grad u at the quadrature points of every local cell, (ncells x nq x 9)
+        (row-major 3 x 3), of the current solution."""
+        grad = gradients_at_points(self.space, self.local_solution(), "displacement")
+        F = grad + np.eye(3)[None, None]
+        return np.ascontiguousarray(F.reshape(F.shape[0], F.shape[1], 9))
+
+    # -- checkpoints ----------------------------------------------------------------------
+    def checkpoint_state(self):
+        """What the time loop's results depend on: {"vertex": {name: (nverts x k)},
+        "cell": {name: (ncells x k)}, "data": {name: array}}: the solution (displacement at
+        the vertices, pressure per cell), the one before it, their times, and the
+        activation of the last equilibrium.  The preconditioner is rebuilt at the next
+        Newton iteration (refresh_preconditioner), here and after restore_state, so that a
+        restarted run continues as the uninterrupted one."""
+        self.refresh_preconditioner()
+        state = {"vertex": {"xi_solved": self._xi_solved[:, None].copy()}, "cell": {},
+                 "data": {"times": np.array(self._times + [np.nan] * (2 - len(self._times)))}}
+        for name, vec in (("solution", self.solution), ("previous", self._previous)):
+            if vec is None:
+                continue
+            lvec = self.space.global_to_local(vec)
+            state["vertex"][name + "_displacement"] = \
+                self.space.field_array(lvec, "displacement").copy()
+            state["cell"][name + "_pressure"] = self.space.field_array(lvec, "pressure").copy()
+            lvec.destroy()
+        return state
+
+    def restore_state(self, state):
+        """Continue from ``checkpoint_state``'s dict (fields matched to this mesh)."""
+        vertex, cell, data = state["vertex"], state["cell"], state["data"]
+        vecs = {}
+        for name in ("solution", "previous"):
+            if name + "_displacement" not in vertex:
+                continue
+            u = np.asarray(vertex[name + "_displacement"], dtype=float)
+            p = np.asarray(cell[name + "_pressure"], dtype=float).reshape(-1, 1)
+            if u.shape != (self.mesh.num_vertices, 3) or p.shape[0] != self.mesh.num_cells:
+                raise MechanicsError(f"{self.prefix}: restore_state: the checkpoint's fields "
+                                     f"do not fit this mesh ({u.shape}, {p.shape})")
+            lvec = self.space.create_local_vec()
+            arr = lvec.getArray()
+            arr[self.space.field_offsets(0)[:, None] + np.arange(3)] = u
+            arr[self.space.field_offsets(1)] = p[:, 0]
+            vec = self.solution if name == "solution" else self.space.create_global_vec()
+            self.space.local_to_global(lvec, vec, add=False)
+            lvec.destroy()
+            vecs[name] = vec
+        if self._previous is not None:
+            self._previous.destroy()
+        self._previous = vecs.get("previous")
+        self._times = [float(x) for x in np.asarray(data["times"]).ravel() if np.isfinite(x)]
+        self._xi_solved = np.asarray(vertex["xi_solved"], dtype=float).reshape(-1).copy()
+        self._xi_full[:] = self._xi_solved
+        self.load_factor = 1.0
+        self._last_good_factor = 1.0
+        self._update_loads()
+        self.refresh_preconditioner()
+
     def _newton_update(self, snes, it):
-        """SNESSetUpdate hook: after a forced rebuild (lag -2, which PETSc turns into -1,
-        never again), the configured lag from the next Newton iteration on."""
-        if it > 0:
-            self._restore_lag_preconditioner()
+        """SNESSetUpdate hook, at the start of every Newton iteration: whether this
+        iteration's Jacobian rebuilds the preconditioner (PETSc's lag -2: once, then -1)."""
+        lag = self.lag_preconditioner
+        due = (not self._pc_built or self._pc_refresh
+               or (it == 0 and not self.lag_preconditioner_persists)
+               or (lag > 0 and self._pc_age >= lag))
+        if due:
+            snes_set_lag_preconditioner(self.snes, -2)
+            self._pc_built = True
+            self._pc_refresh = False
+            self._pc_age = 0
+            self.preconditioner_builds += 1
+        self._pc_age += 1
+
+    def refresh_preconditioner(self):
+        """Rebuild the preconditioner (e.g. the LU factorisation) at the next Newton
+        iteration, whatever the lag."""
+        self._pc_refresh = True
 
     def _restore_lag_preconditioner(self):
-        if snes_get_lag_preconditioner(self.snes) != self.lag_preconditioner:
-            snes_set_lag_preconditioner(self.snes, self.lag_preconditioner)
+        # Newton may stop between a forced rebuild's request and its Jacobian.
+        if self.lag_preconditioner != 1 and snes_get_lag_preconditioner(self.snes) != -1:
+            snes_set_lag_preconditioner(self.snes, -1)
+            self._pc_refresh = True
 
     def _stale_preconditioner_failed(self, carried, resumed):
         """Whether the last attempt failed in a linear solve with a lagged preconditioner
