@@ -9,11 +9,11 @@ import pytest
 from helpers import petsc_options, run_plexem, summary
 from mpi4py import MPI
 
-from plexem.mesh import _bulk
 from plexem.mesh.build import create_box, label_points
-from plexem.mesh.core import MeshError, stratum
+from plexem.mesh.core import MeshError
 from plexem.mesh.ellipsoid import create_ellipsoid, preset
 from plexem.options import OptionError
+from plexem.petsc.plex import stratum
 from plexem.physics.fibres import fibre_angle, helix_angle, rule_based_frame, rule_based_frames
 from plexem.solvers.fibres import (
     compute_fibres,
@@ -42,7 +42,8 @@ def test_frames_are_orthonormal_and_s0_follows_the_flux():
 
 
 def test_fibre_angle_is_theta_of_phi_in_degrees():
-    # MODEL.md: theta = (pi/180) [(theta_epi - theta_endo) phi + theta_endo].
+    # docs/model.md "Rule-based fibres":
+    # theta = (pi/180) [(theta_epi - theta_endo) phi + theta_endo].
     assert fibre_angle(0.0, THETA_ENDO, THETA_EPI) == pytest.approx(math.radians(60))
     assert fibre_angle(1.0, THETA_ENDO, THETA_EPI) == pytest.approx(math.radians(-50))
     assert fibre_angle(0.5, THETA_ENDO, THETA_EPI) == pytest.approx(math.radians(5))
@@ -87,7 +88,7 @@ def fibres(ventricle):
 
 
 def label_vertices(mesh, name):
-    return _bulk.closure_vertex_set(mesh.dm, stratum(mesh.dm, name)) - mesh.vstart
+    return mesh.label_vertices(name)
 
 
 @pytest.mark.parallel

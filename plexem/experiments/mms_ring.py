@@ -1,5 +1,6 @@
-"""The paper's first test (section 4.1; MODEL.md experiment 1): convergence of the mixed
-incompressible hyperelasticity to a manufactured solution on the ring.
+"""The paper's first test (section 4; docs/model.md "The paper's experiments", item 1):
+convergence of the mixed incompressible hyperelasticity to a manufactured solution on the
+ring.
 
 Passive Holzapfel-Ogden (any -mech_material), fibres circumferential about y and sheets
 radial.  Boundary conditions as in the paper: the normal displacement u.n = u_exact.n on the
@@ -51,9 +52,9 @@ from plexem.fem.assembly import Aux, Form, integrate
 from plexem.fem.codegen import specialise
 from plexem.io.summary import write_summary
 from plexem.mesh.build import face_centroids, label_points
-from plexem.mesh.core import stratum
 from plexem.mesh.identity import mesh_identity
 from plexem.mesh.options import mesh_from_options
+from plexem.petsc.plex import stratum
 from plexem.physics import hyperelasticity as he
 from plexem.physics import mechanics_mms as mms
 from plexem.physics.templates import mms_kernels
