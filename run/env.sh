@@ -14,7 +14,7 @@ export OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 NUMBA_NUM_THREADS=1
 # OpenBLAS chooses its kernels by the CPU model; a virtual machine that reports a generic
 # one ("Intel(R) Xeon(R) Processor", as CI's do) gets its SSE3 fallback, Prescott: dgemm at
 # 9-12 GFlop/s instead of 41 with the AVX-512 kernels, and MUMPS factorisations 2.3-2.9
-# times slower (scaling/README.md, "Session 6").  Unless set, name the kernels the CPU's
+# times slower (docs/benchmarks.md).  Unless set, name the kernels the CPU's
 # flags allow (all AVX-512 sets OpenBLAS's SkylakeX kernels use, else AVX2 + FMA).
 if [ -z "${OPENBLAS_CORETYPE:-}" ] && [ -r /proc/cpuinfo ]; then
   _flags=" $(grep -m1 '^flags' /proc/cpuinfo || true) "

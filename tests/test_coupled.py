@@ -4,7 +4,6 @@ bit for bit, the feedback's effect on conduction, restart after a SIGKILL bit fo
 mechanics' time loop, bad input."""
 
 import os
-import shutil
 import signal
 import subprocess
 import sys

@@ -23,6 +23,7 @@ class Case:
     shorten: tuple = ()  # options that make it cheaper than as shipped (said per case)
     ranks: int = 1
     complete: bool = True  # the ring MMS: whether every level converges
+    reference: tuple = ()  # a case run first, whose output goes to -compare_run
 
     def args(self):
         out = []
@@ -67,6 +68,19 @@ CASES = [
     Case("poisson_mms", ("poisson_mms.opts",), ("-poisson_refinements", "3")),
     Case("poisson_ring", ("poisson_ring.opts",)),
     Case("single_cell", ("single_cell.opts",)),
+    # The coupled runs: 1.5 ms (the stimulus starts at 1 ms, 10 mechanics solves).
+    Case("em_verify", ("em_verify.opts",), ("-t_end", "1.5", "-snapshot_times", "1.5",
+                                            "-history_times", "1.5")),
+    # 2 ms on 8 x 4 x 4 cells instead of 720 ms on 40 x 20 x 20.
+    Case("slab_em", ("slab_em.opts",), ("-t_end", "2", "-mesh_box_faces", "8,4,4",
+                                        "-snapshot_times", "1,2")),
+    # 2 ms on 6 x 6 x 1 cells instead of 600 ms on 30 x 30 x 3; case II compares with I.
+    Case("scroll_slab_I", ("scroll_slab_I.opts",), SCROLL := (
+        "-t_end", "2", "-mesh_box_faces", "6,6,1", "-snapshot_times", "1,2")),
+    Case("scroll_slab_II", ("scroll_slab_II.opts",), SCROLL, ranks=2,
+         reference=(("scroll_slab_I.opts",), SCROLL)),
+    Case("scroll_slab_III", ("scroll_slab_III.opts",), SCROLL,
+         reference=(("scroll_slab_I.opts",), SCROLL)),
 ]
 
 
@@ -79,6 +93,7 @@ FIGURES = {
     "monodomain": ("activation_time.min", "activation_time.max", "newton_per_step"),
     "poisson_mms": ("rate_l2", "rate_h1"),
     "single_cell": ("apd_ms",),
+    "electromechanics": ("norm_v", "norm_u", "max_displacement", "newton_per_mechanics_solve"),
 }
 
 
@@ -126,7 +141,15 @@ def test_every_options_file_has_a_case():
 @pytest.mark.parametrize("case", [_param(c) for c in CASES])
 def test_options_file_runs_to_the_end(tmp_path, case):
     out = tmp_path / case.name
-    r = run_plexem([*case.args(), "-output_dir", str(out)], ranks=case.ranks, timeout=600)
+    extra = []
+    if case.reference:
+        files, shorten = case.reference
+        ref = Case("reference", files, shorten)
+        r = run_plexem([*ref.args(), "-output_dir", str(tmp_path / "reference")])
+        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+        extra = ["-compare_run", str(tmp_path / "reference")]
+    r = run_plexem([*case.args(), *extra, "-output_dir", str(out)], ranks=case.ranks,
+                   timeout=600)
     assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
     assert "Traceback" not in r.stderr, r.stderr[-3000:]
     s = summary(out)
@@ -139,6 +162,10 @@ def test_options_file_runs_to_the_end(tmp_path, case):
             assert np.all(np.isfinite([s["rate_pi_l2"], s["rate_p_l2"], s["rate_u_h1"]])), s
         else:  # the levels before the failed one are kept
             assert len(s["h"]) == s["failed_level"]["level"], s
+    if case.reference:  # the difference fields at the snapshot times, and their PNGs
+        assert [d["time"] for d in s["difference"]["steps"]] == [1.0, 2.0], s["difference"]
+        assert os.path.exists(out / "difference.xdmf")
+        assert all(os.path.exists(out / f"difference_t{t:08.2f}.png") for t in (1.0, 2.0))
     for key in FIGURES[s["experiment"]]:  # the experiment's own figures are numbers
         value = s
         for part in key.split("."):

@@ -259,11 +259,16 @@ def run(output_dir, comm):
     cf = ms.cell_fields()
     jmin = comm.allreduce(float(cf["J"].min(initial=np.inf)), op=_mpi_min())
     jmax = comm.allreduce(float(cf["J"].max(initial=-np.inf)), op=_mpi_max())
+    import resource
+
+    peak = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+                          op=_mpi_max())
     summary = {"experiment": "electromechanics", "ranks": comm.size, "t_end": t_final,
                "steps": coupled.step, "dt": dt, **global_figures(coupled),
                "probes": probe_figures(recorder, points, threshold), "history": history,
                "J_min": jmin, "J_max": jmax, **coupled.statistics(),
                "setup_seconds": setup_seconds, "wall_seconds": wall,
+               "peak_memory_mb": peak,
                "mechanics_every": coupled.every, "feedback": coupled.feedback,
                "restarted_from": {"step": step0, "time": t0} if restart else None,
                "mesh": mesh.identity()}

@@ -12,11 +12,11 @@ Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
   -mech_load_steps 1            load steps (continuation: every load, the active strain and
                                 the Dirichlet values ramp linearly to their full value)
   -mech_max_step_cuts 6         times a failed load step is halved before giving up
-  -mech_snes_lag_preconditioner k  (PETSc's) reuse the preconditioner, e.g. an LU
-                                factorisation, over k Newton iterations
-                                (run/mech_lagged_lu.opts); a linear solve that fails with a
-                                reused one makes Newton go on from its last iterate with a
-                                fresh one, before the step is halved
+  -mech_snes_lag_preconditioner k  reuse the preconditioner, e.g. an LU factorisation,
+                                over k Newton iterations (run/mech_lagged_lu.opts); a linear
+                                solve that fails with a reused one makes Newton go on from
+                                its last iterate with a fresh one, before the step is halved
+  -mech_snes_lag_preconditioner_persists  count the lag across solves
   -mech_material holzapfel_ogden  or neo_hookean, guccione; parameters -ho_a, -ho_bf, ...,
                                 -neohookean_mu, -guccione_C, -guccione_bf, ...
   -mech_active_model strain     the paper's active strain from xi; stress: an active stress
@@ -42,6 +42,11 @@ Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
                                 s = gamma + shear modulus; 0: PETSc's
                                 -mech_pc_fieldsplit_schur_precondition decides
 
+Reuse.  The solver, not PETSc, counts the preconditioner's lag (PETSc's stays -1, and -2
+once when a rebuild is due), so that when it is rebuilt is part of the solver's state: a
+checkpoint (checkpoint_state) forces a rebuild at the next Newton iteration, here and
+after a restart, and the restarted run continues as the uninterrupted one, bit for bit.
+
 Linear solves: when the PC is fieldsplit, the splits are named ``displacement`` and
 ``pressure``, and the displacement split carries the rigid-body near-null space (from the
 coordinates of its dofs), which GAMG uses.  run/mech.opts has the documented default.
@@ -49,8 +54,9 @@ coordinates of its dofs), which GAMG uses.  run/mech.opts has the documented def
 Boundary conditions (``BoundaryCondition``): ``dirichlet`` (all or some components),
 ``normal`` (u.n = g on any labelled boundary part, exactly: a component constraint on faces
 normal to a coordinate axis, a nodal change of basis elsewhere, plexem.fem.frames),
-``traction`` (dead load, reference configuration), ``pressure`` (follower, MODEL.md sign)
-and ``robin`` (springs); any number, on labelled boundary parts.
+``traction`` (dead load, reference configuration), ``pressure`` (follower; its sign as in
+docs/model.md, "Mechanics") and ``robin`` (springs); any number, on labelled boundary
+parts.
 """
 
 import ctypes
@@ -104,6 +110,29 @@ class BoundaryCondition:
         self.components = components
         self.eta_linear = eta_linear
         self.name = name or f"{kind}@{label}"
+
+
+class _Reuse:
+    """When a reused preconditioner is rebuilt: at the first
+    iteration, every ``lag``-th Newton iteration after that (counted across solves with
+    ``persists``, else from the first iteration of each solve; lag -1: never), and when
+    ``refresh`` is set."""
+
+    def __init__(self, lag, persists):
+        self.lag, self.persists = lag, persists
+        self.built = False
+        self.age = 0
+        self.refresh = False
+        self.builds = 0
+
+    def due(self, it):
+        due = (not self.built or self.refresh or (it == 0 and not self.persists)
+               or (self.lag > 0 and self.age >= self.lag))
+        if due:
+            self.built, self.refresh, self.age = True, False, 0
+            self.builds += 1
+        self.age += 1
+        return due
 
 
 class MechanicsSolver(NonlinearSolver):
@@ -234,18 +263,14 @@ class MechanicsSolver(NonlinearSolver):
         self._setup_fieldsplit()
         # Reuse of the preconditioner over Newton iterations (-mech_snes_lag_preconditioner
         # k, with ..._persists across solves): decided here, not by PETSc's counter, so that
-        # the decision is part of the solver's state (module doc, "Preconditioner reuse").
+        # the decision is part of the solver's state (module doc, "Reuse").
         self.lag_preconditioner = snes_get_lag_preconditioner(self.snes)
         if self.lag_preconditioner == -2:  # built once, then never
             self.lag_preconditioner = -1
-        self.lag_preconditioner_persists = options.get_bool(
-            prefix + "snes_lag_preconditioner_persists", False)
+        self._reuse = _Reuse(self.lag_preconditioner, options.get_bool(
+            prefix + "snes_lag_preconditioner_persists", False))
         self._keep_fnorm0 = False
         self.preconditioner_rebuilds = 0
-        self.preconditioner_builds = 0
-        self._pc_built = False
-        self._pc_age = 0
-        self._pc_refresh = False
         if self.lag_preconditioner != 1:
             snes_set_lag_preconditioner(self.snes, -1)
             self.snes.setUpdate(self._newton_update)
@@ -718,28 +743,24 @@ class MechanicsSolver(NonlinearSolver):
     def _newton_update(self, snes, it):
         """SNESSetUpdate hook, at the start of every Newton iteration: whether this
         iteration's Jacobian rebuilds the preconditioner (PETSc's lag -2: once, then -1)."""
-        lag = self.lag_preconditioner
-        due = (not self._pc_built or self._pc_refresh
-               or (it == 0 and not self.lag_preconditioner_persists)
-               or (lag > 0 and self._pc_age >= lag))
-        if due:
+        if self._reuse.due(it):
             snes_set_lag_preconditioner(self.snes, -2)
-            self._pc_built = True
-            self._pc_refresh = False
-            self._pc_age = 0
-            self.preconditioner_builds += 1
-        self._pc_age += 1
+
+    @property
+    def preconditioner_builds(self):
+        """How many times the reused preconditioner was built."""
+        return self._reuse.builds
 
     def refresh_preconditioner(self):
         """Rebuild the preconditioner (e.g. the LU factorisation) at the next Newton
         iteration, whatever the lag."""
-        self._pc_refresh = True
+        self._reuse.refresh = True
 
     def _restore_lag_preconditioner(self):
         # Newton may stop between a forced rebuild's request and its Jacobian.
         if self.lag_preconditioner != 1 and snes_get_lag_preconditioner(self.snes) != -1:
             snes_set_lag_preconditioner(self.snes, -1)
-            self._pc_refresh = True
+            self._reuse.refresh = True
 
     def _stale_preconditioner_failed(self, carried, resumed):
         """Whether the last attempt failed in a linear solve with a lagged preconditioner
