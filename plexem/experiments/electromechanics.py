@@ -39,8 +39,8 @@ import time
 import numpy as np
 
 from plexem import options
+from plexem.experiments.common import parse_points
 from plexem.experiments.ep_setup import ep_from_options, temperature_from_options
-from plexem.experiments.monodomain import parse_points
 from plexem.fem.probes import Probes
 from plexem.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from plexem.io.summary import write_summary, write_text_atomic
