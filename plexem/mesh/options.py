@@ -10,8 +10,8 @@
   -mesh_file path                   a .msh or any hexahedral mesh meshio reads
   -mesh_type ellipsoid              a truncated prolate ellipsoidal shell (plexem.mesh.ellipsoid):
     -ellipsoid_preset paper|benchmark  the paper's ventricle (default) or the benchmark's
-    -mesh_size h                    target edge length (preset default: paper 0.21 cm, about
-                                    13,800 cells; 0.1125 gives about 85,000; benchmark 1 mm)
+    -mesh_size h                    target edge length (preset default: paper 0.255 cm,
+                                    13,824 cells; 0.1325 gives 86,490; benchmark 1 mm, 6,708)
     -ellipsoid_endo a,c / -ellipsoid_epi a,c   (short, long) semi-axes, override the preset
     -ellipsoid_base b               truncation plane (coordinate along the long axis)
     -ellipsoid_axis x|y|z           long axis;  -ellipsoid_layers n  cells through the wall
