@@ -447,6 +447,20 @@ def test_ring_mms_load_steps_follow_the_manufactured_amplitude():
             linear.solve()
 
 
+def _coarse_ellipticity_sample(monkeypatch):
+    """The run's ellipticity diagnosis (exact_ellipticity) on the 432 points of
+    ring_sample(9, 24, 2) instead of its default 5,616 (about 10 s each run): neo-Hookean's
+    margin is the shear modulus at every point, so none is lost on any sample, and on this
+    sample Holzapfel-Ogden at the paper's amplitude loses 3% to 20% of the ring
+    (test_exact_ring_state_loses_strong_ellipticity_with_holzapfel_ogden), so the tests that
+    use it check the same summary entries and messages."""
+    from plexem.experiments import mms_ring
+
+    sample = mms_ring.ring_sample
+    monkeypatch.setattr(mms_ring, "ring_sample",
+                        lambda: sample(radial=9, around=24, layers=2))
+
+
 def test_ring_mms_keeps_the_converged_levels_when_a_finer_one_fails(tmp_path, monkeypatch):
     """A level whose Newton fails (the paper's Holzapfel-Ogden case failed at 38,912 cells)
     leaves summary.json with the converged levels, their errors and the failure, and the
@@ -461,6 +475,7 @@ def test_ring_mms_keeps_the_converged_levels_when_a_finer_one_fails(tmp_path, mo
         return real(mesh, material, amplitude)
 
     monkeypatch.setattr(mms_ring, "solve_level", fail_after_two)
+    _coarse_ellipticity_sample(monkeypatch)
     opts = dict(mesh_type="ring", mesh_size=0.125, mms_refinements=4,
                 mech_material="neo_hookean", mech_snes_linesearch_type="basic")
     with petsc_options(**opts):
@@ -492,6 +507,7 @@ def test_ring_mms_reports_a_failed_first_level_with_its_diagnosis(tmp_path, monk
         raise SolverDivergedError("mech_: a diverged Newton (test)")
 
     monkeypatch.setattr(mms_ring, "solve_level", fail)
+    _coarse_ellipticity_sample(monkeypatch)
     opts = dict(mesh_type="ring", mesh_size=0.125, mesh_ring_layout="perturbed",
                 mms_refinements=2, mech_material="holzapfel_ogden", mms_amplitude=1.0)
     with petsc_options(**opts, mms_stop_at_failure="ignore"):
