@@ -8,7 +8,8 @@ import numba
 import numpy as np
 from numba import types as _types
 
-from plexem.fem.loops import _evaluate, _point
+from plexem.fem.loops import point_geometry as _point
+from plexem.fem.loops import point_values as _evaluate
 from plexem.petsc import ADD_VALUES, IntType, mat_set_values_local
 from plexem.slots import jacobian_kernel
 

@@ -77,7 +77,7 @@ from plexem.mesh.build import create_box  # noqa: E402
 from plexem.petsc import libpetsc_path  # noqa: E402
 
 try:  # plexem's direct-CSR re-assembly (to report which path Form.assemble_jacobian took)
-    from plexem.fem.assembly import _CSRMaps  # noqa: E402
+    from plexem.fem.assembly import CSRMaps as _CSRMaps  # noqa: E402
 except ImportError:
     _CSRMaps = None
 

@@ -260,3 +260,16 @@ def test_bad_input(stretched, comm):
         assert "probe 1 differs between ranks" in msg
         msg = raised_on_every_rank(comm, ValueError, Probes, mesh, np.zeros((1 + comm.rank, 3)))
         assert "same points on every rank" in msg
+
+
+@pytest.mark.parallel
+def test_a_point_between_cells_reads_the_same_cell_on_any_partition():
+    """A probe on a vertex shared by 8 cells (and, on 2 ranks, by both partitions) takes
+    the cell with the smallest centre, so cell fields at probes do not depend on the
+    partition."""
+    mesh = create_box([4, 4, 4], [0, 0, 0], [1, 1, 1])
+    centroids = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
+    probes = Probes(mesh, [[0.5, 0.5, 0.5], [0.25, 0.5, 1.0], [0.6, 0.6, 0.6]])
+    got = probes.evaluate_cells(centroids)
+    assert np.allclose(got, [[0.375] * 3, [0.125, 0.375, 0.875], [0.625] * 3],
+                       atol=1e-14, rtol=0)

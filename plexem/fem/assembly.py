@@ -465,3 +465,7 @@ class _FunctionalForm(Form):
         self.constants = np.ascontiguousarray(constants, dtype=np.float64).reshape(-1)
         self.aux = aux or Aux(space.mesh, self.quadrature.points.shape[0])
         self.cells = np.arange(space.mesh.num_cells, dtype=np.int64)
+
+
+# The CSR maps' public name (scaling/bench_assembly.py checks that the fast path is taken).
+CSRMaps = _CSRMaps

@@ -619,3 +619,9 @@ def _fields_at(c, q, ue, fam, off, stride, tb, aux_n, aux_c, aux_q, cv, u, gu, a
     multiply-adds in the mechanics)."""
     _solution_t(ue, fam, off, stride, tb, u, gu, True, True)
     _aux_t(c, q, tb, aux_n, aux_c, aux_q, cv, a, ga, True, False)
+
+
+# Public names of the per-point steps, for code that builds its own loops from them
+# (scaling/assembly_alternatives.py).
+point_geometry = _point
+point_values = _evaluate

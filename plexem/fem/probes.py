@@ -100,12 +100,15 @@ def _locate(coords, cell_vertices, points, order, bucket_start, lo, hi, size, nb
     nb[0] x nb[1] x nb[2] buckets of ``size`` from ``lo``: bucket b holds points
     ``order[bucket_start[b]:bucket_start[b + 1]]``.
     A point in several cells goes to the one where it is most interior (smallest
-    max |xi|), the first found on ties.
+    max |xi|), on ties (a point on a face, edge or vertex) to the one with the
+    lexicographically smallest centre: the same cell on any partition.  Also returns, per
+    point, that max |xi| and centre (inf where none).
     """
     npts = points.shape[0]
     cells = np.full(npts, -1, dtype=np.int64)
     xi_out = np.zeros((npts, 3))
     best = np.full(npts, np.inf)
+    best_centre = np.full((npts, 3), np.inf)
     xc = np.empty((8, 3))
     centre = np.empty(3)
     target = np.empty(3)
@@ -174,12 +177,27 @@ def _locate(coords, cell_vertices, points, order, bucket_start, lo, hi, size, nb
                         if not _invert_trilinear(xc, target, nodes, xi, jac, jinv):
                             continue
                         m = max(abs(xi[0]), max(abs(xi[1]), abs(xi[2])))
-                        if m <= 1.0 + tol and m < best[p] - _TIE:
+                        if m <= 1.0 + tol and (m < best[p] - _TIE or (
+                                m <= best[p] + _TIE and
+                                _centre_before(centre, best_centre[p], ext))):
                             best[p] = m
                             cells[p] = c
                             for d in range(3):
                                 xi_out[p, d] = xi[d]
-    return cells, xi_out
+                                best_centre[p, d] = centre[d]
+    return cells, xi_out, best, best_centre
+
+
+@numba.njit(cache=True)
+def _centre_before(a, b, ext):
+    """a before b lexicographically, coordinates equal within 1e-9 of the cell size."""
+    eps = 1e-9 * ext
+    for d in range(3):
+        if a[d] < b[d] - eps:
+            return True
+        if a[d] > b[d] + eps:
+            return False
+    return False
 
 
 def _bucket_grid(points):
@@ -224,6 +242,21 @@ def _fmt(x):
     return "(" + ", ".join(f"{v:.6g}" for v in x) + ")"
 
 
+def _key_before(a, b):
+    """(max |xi|, centre) a before b by _locate's rule, with its tolerances."""
+    if a[0] < b[0] - _TIE:
+        return True
+    if a[0] > b[0] + _TIE:
+        return False
+    eps = 1e-9 * max(1.0, float(np.abs(a[1:]).max()))
+    for d in range(1, 4):
+        if a[d] < b[d] - eps:
+            return True
+        if a[d] > b[d] + eps:
+            return False
+    return False
+
+
 class Probes:
     """Points located in a distributed mesh, for evaluating fields there on every rank.
 
@@ -259,13 +292,25 @@ class Probes:
         npts = len(points)
 
         lo, hi, size, nb, order, start = _bucket_grid(self.points)
-        cells, xi = _locate(mesh.coordinates, mesh.cell_vertices, self.points, order, start,
-                            lo, hi, size, nb, self.tol, XI_NODES)
+        cells, xi, inside, centre = _locate(mesh.coordinates, mesh.cell_vertices, self.points,
+                                            order, start, lo, hi, size, nb, self.tol,
+                                            XI_NODES)
 
-        # Owner: the lowest rank that found the point (comm.size where none did).
+        # Owner: the rank whose cell comes first by _locate's rule (most interior, then the
+        # smallest centre), the lowest such rank (comm.size where none found the point), so
+        # that a point on a face between cells reads the same cell on any partition.
         found = cells >= 0
-        owner = np.where(found, comm.rank, comm.size).astype(np.int64)
-        comm.Allreduce(MPI.IN_PLACE, owner, op=MPI.MIN)
+        keys = comm.allgather(np.column_stack([inside, centre]))
+        owner = np.full(npts, comm.size, dtype=np.int64)
+        for p in np.flatnonzero(np.isfinite([min(k[i, 0] for k in keys)
+                                             for i in range(npts)])):
+            first = None
+            for r, k in enumerate(keys):
+                if not np.isfinite(k[p, 0]):
+                    continue
+                if first is None or _key_before(k[p], keys[first][p]):
+                    first = r
+            owner[p] = first
         multiplicity = found.astype(np.int64)
         comm.Allreduce(MPI.IN_PLACE, multiplicity, op=MPI.SUM)
         self.owner = owner

@@ -282,6 +282,13 @@ def snes_set_lag_preconditioner(snes, lag):
     check_error(err, f"SNESSetLagPreconditioner({lag})")
 
 
+def snes_set_function_domain_error(snes):
+    """SNESSetFunctionDomainError: the residual's argument lies outside the domain (an
+    inverted element); the line search backtracks or the solve fails."""
+    check_error(libpetsc().SNESSetFunctionDomainError(ctypes.c_void_p(snes.handle)),
+                "SNESSetFunctionDomainError")
+
+
 def snes_set_lag_jacobian(snes, lag, persists=False):
     """SNESSetLagJacobian and SNESSetLagJacobianPersists (petsc4py 3.18 wraps neither)."""
     handle = ctypes.c_void_p(snes.handle)

@@ -59,8 +59,6 @@ docs/model.md, "Mechanics") and ``robin`` (springs); any number, on labelled bou
 parts.
 """
 
-import ctypes
-
 import numpy as np
 from mpi4py import MPI
 
@@ -70,7 +68,12 @@ from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
 from plexem.fem.fields import gradients_at_points
 from plexem.fem.space import ORDERINGS, DirichletBC, Field, FunctionSpace, NormalBC
-from plexem.petsc import init, libpetsc, snes_get_lag_preconditioner, snes_set_lag_preconditioner
+from plexem.petsc import (
+    init,
+    snes_get_lag_preconditioner,
+    snes_set_function_domain_error,
+    snes_set_lag_preconditioner,
+)
 from plexem.physics import hyperelasticity as he
 from plexem.physics import incompressible
 from plexem.physics import materials as material_registry
@@ -504,7 +507,7 @@ class MechanicsSolver(NonlinearSolver):
             # An inverted element: tell SNES the state is outside the domain (the line
             # search backtracks, or the step is cut).
             self._inverted = True
-            libpetsc().SNESSetFunctionDomainError(ctypes.c_void_p(snes.handle))
+            snes_set_function_domain_error(snes)
             return
         if self.body_load is not None:
             f.axpy(-self._value_factor(), self.body_load)
