@@ -105,7 +105,7 @@ _registered = set()
 
 
 def register_imex_euler():
-    """Register TSARKIMEX type "ars111": the IMEX Euler scheme of the paper (eq. (3.2)).
+    """Register TSARKIMEX type "ars111": the IMEX Euler scheme of the paper (eqs. (3.3)).
 
     Stage 1 is explicit (Y1 = U_n), stage 2 solves Y2 = U_n + h F_I(Y2) + h G(Y1) and
     U_{n+1} = Y2: backward Euler for the stiff part, forward Euler for the non-stiff part,

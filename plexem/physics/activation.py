@@ -1,4 +1,4 @@
-"""Cell shortening and orthotropic active strain (paper eqs. (2.7)-(2.9); docs/model.md,
+"""Cell shortening and orthotropic active strain (paper eqs. (2.8)-(2.10); docs/model.md,
 "Active strain").
 
     dxi/dt = l(xi, n) / tau_xi(T),   l(xi, n) = K1 xi^2 / (1 + n) - K2 n

@@ -16,7 +16,7 @@ both evaluate a model through ``rates`` and ``rhs``; ``MODELS`` lists the models
 solver or a test can loop over them.  The style is that of the cell models of cardiac
 packages such as fenics-beat and simcardems: initial state, parameters, right-hand side.
 
-KARMA_ACTIVATION, the paper's thermo-electric model (eqs. (2.4b), (2.5), (2.9)):
+KARMA_ACTIVATION, the paper's thermo-electric model (eqs. (2.5b), (2.6), (2.9), (2.10)):
 
     dv/dt  = f(v, n) / tau_v(T)      (+ I_ext and diffusion, added by the solver)
     dn/dt  = g(v, n) / tau_n(T)

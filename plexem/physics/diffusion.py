@@ -1,4 +1,4 @@
-"""Nonlinear, anisotropic, strain-dependent diffusion (paper eq. (2.6); docs/model.md).
+"""Nonlinear, anisotropic, strain-dependent diffusion (paper eq. (2.7); docs/model.md).
 
     D(v, F) = [D0/2 + D1 v + D2 v^2] J C^-1 + D0/2 J F^-1 (f (x) f) F^-T,   f = F f0
 (pulled back to the reference configuration; C = F^T F, J = det F).  With f = F f0 the

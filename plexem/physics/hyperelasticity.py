@@ -1,6 +1,6 @@
 """Orthotropic active-strain hyperelasticity, pointwise: the Kirchhoff stress
 G(u) = dPsi/dF F^T and its derivative dG/dF for any strain-energy law of
-plexem.physics.materials (paper eqs. (2.10)-(2.14); docs/model.md "Kinematics and the material
+plexem.physics.materials (paper eqs. (2.1)-(2.4); docs/model.md "Kinematics and the material
 frame", "Active strain", "Passive law").
 
 Active strain: F = F_E F_A with F_A = I + gf f0(x)f0 + gs s0(x)s0 + gn n0(x)n0, so the law sees

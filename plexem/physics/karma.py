@@ -1,4 +1,4 @@
-"""The thermo-electric two-variable Karma model (paper eqs. (2.4)-(2.5); docs/model.md,
+"""The thermo-electric two-variable Karma model (paper eqs. (2.5)-(2.6); docs/model.md,
 "Electrophysiology").
 
     dv/dt = f(v, n) / tau_v(T) + I_ext        (plus diffusion, elsewhere)

@@ -1,5 +1,5 @@
 """Pointwise weak form of the monodomain diffusion (the stiff, implicit part of paper
-eq. (3.2d)): the residual f1 = D(v, F) grad v against grad w, and its exact Jacobian.
+eq. (3.3d)): the residual f1 = D(v, F) grad v against grad w, and its exact Jacobian.
 
 Solution layout (plexem.fem.loops): components (v, n, xi); only v diffuses.
 Aux layout at each point: a[0:3] = f0 (unit fibre, reference), a[3:12] = F (row-major).

@@ -1,7 +1,7 @@
 """The thermo-electric monodomain solver: the cell model's states (v, n, xi for the paper's
 model) on Q1 nodes, advanced by PETSc TS ARKIMEX.
 
-Semi-discrete system (paper eqs. (3.2d)-(3.2f); docs/model.md "Electrophysiology"):
+Semi-discrete system (paper eqs. (3.3d)-(3.3f); docs/model.md "Electrophysiology"):
 
     M dv/dt + K(v, F) v = M (f(v, n)/tau_v(T) + I_ext)      consistent mass M for v
     dn/dt  = g(v, n)/tau_n(T),   dxi/dt = l(xi, n)/tau_xi(T)   (lumped mass, nodal)

@@ -1,7 +1,7 @@
 """Rule-based fibres on a ventricle mesh (labels endo, epi, base): the transmural potential
 and the frames (f0, s0, n0) per vertex and per cell.
 
-Problem (paper eq. (4.4), docs/model.md "Rule-based fibres"):
+Problem (paper eq. (4.1), docs/model.md "Rule-based fibres"):
     -div zeta = 0,  zeta = grad phi  in the wall;  phi = 0 on endo, phi = 1 on epi,
     zeta . n = 0 on base.
 Then plexem.physics.fibres turns (phi, zeta) into the frame at each point.

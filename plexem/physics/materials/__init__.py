@@ -8,7 +8,7 @@ Cauchy-Green tensor C_E = F_A^-T C F_A^-1 in the material frame (f0, s0, n0),
 treated as six independent numbers: ``energy(c, prm, dpsi, d2psi)`` returns Psi and fills
 dPsi/dc (6) and d2Psi/dc2 (6 x 6).  plexem.physics.hyperelasticity turns those into the
 Kirchhoff stress and its consistent tangent for any law (each c_k is linear in C), and the
-active strain enters only through c (paper eqs. (2.10)-(2.12); docs/model.md "Active strain").
+active strain enters only through c (paper eqs. (2.1)-(2.2); docs/model.md "Active strain").
 """
 
 from plexem.physics.materials import guccione, holzapfel_ogden, neo_hookean

@@ -1,4 +1,4 @@
-"""Holzapfel-Ogden orthotropic exponential law (paper eq. (2.13); docs/model.md "Passive law").
+"""Holzapfel-Ogden orthotropic exponential law (paper eq. (2.2); docs/model.md "Passive law").
 
     Psi = a/(2b) exp(b (I1E - 3)) + afs/(2 bfs) [exp(bfs I8fsE^2) - 1]
           + sum_{i=f,s} ai/(2 bi) [exp(bi ((I4iE - 1)_+)^2) - 1]
