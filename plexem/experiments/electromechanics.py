@@ -37,12 +37,14 @@ import os
 import time
 
 import numpy as np
+from mpi4py import MPI
 
 from plexem import options
 from plexem.experiments.common import parse_points
 from plexem.experiments.ep_setup import ep_from_options, temperature_from_options
 from plexem.fem.probes import Probes
 from plexem.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from plexem.io.positions import rows_by_position
 from plexem.io.summary import write_summary, write_text_atomic
 from plexem.mesh.options import mesh_from_options
 from plexem.solvers.coupled import CoupledSolver
@@ -130,8 +132,6 @@ class Recorder:
 
 def global_figures(coupled):
     """norm_v, norm_u, max_displacement over all vertices (each counted once)."""
-    from mpi4py import MPI
-
     ep, ms = coupled.ep, coupled.mechanics
     mesh = ep.mesh
     owned = np.asarray(mesh.vertex_owned, dtype=bool)
@@ -257,12 +257,12 @@ def run(output_dir, comm):
         writer.close()
     wall = time.perf_counter() - wall0
     cf = ms.cell_fields()
-    jmin = comm.allreduce(float(cf["J"].min(initial=np.inf)), op=_mpi_min())
-    jmax = comm.allreduce(float(cf["J"].max(initial=-np.inf)), op=_mpi_max())
+    jmin = comm.allreduce(float(cf["J"].min(initial=np.inf)), op=MPI.MIN)
+    jmax = comm.allreduce(float(cf["J"].max(initial=-np.inf)), op=MPI.MAX)
     import resource
 
     peak = comm.allreduce(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
-                          op=_mpi_max())
+                          op=MPI.MAX)
     summary = {"experiment": "electromechanics", "ranks": comm.size, "t_end": t_final,
                "steps": coupled.step, "dt": dt, **global_figures(coupled),
                "probes": probe_figures(recorder, points, threshold), "history": history,
@@ -286,18 +286,6 @@ def run(output_dir, comm):
               f"{summary['newton_per_mechanics_solve']:.2f} Newton iterations); max |u| "
               f"{summary['max_displacement']:.4g} cm; output in {output_dir}", flush=True)
     return summary
-
-
-def _mpi_min():
-    from mpi4py import MPI
-
-    return MPI.MIN
-
-
-def _mpi_max():
-    from mpi4py import MPI
-
-    return MPI.MAX
 
 
 # -- checkpoints ------------------------------------------------------------------------------
@@ -443,7 +431,7 @@ def _compare(output_dir, reference, mesh, times, png):
             writer.write(t, {"v_difference": ("vertex", diff)})
             owned = np.asarray(mesh.vertex_owned, dtype=bool)
             out.append({"time": t, "max_abs": mesh.comm.allreduce(
-                float(np.abs(diff[owned]).max(initial=0.0)), op=_mpi_max())})
+                float(np.abs(diff[owned]).max(initial=0.0)), op=MPI.MAX)})
             if png:
                 data = _top_surface(mesh, diff)
                 if mesh.comm.rank == 0:
@@ -470,11 +458,10 @@ def _vertex_values(mesh, series, step, name):
         geom, vals = series.geometry, series.field(name, step)[:, 0]
     geom = mesh.comm.bcast(geom, root=0)
     vals = mesh.comm.bcast(vals, root=0)
-    scale = 1e-9 * max(1.0, float(np.abs(geom).max()))
-    lookup = {tuple(k): i for i, k in enumerate(np.rint(geom / scale).astype(np.int64))}
-    idx = np.array([lookup[tuple(k)] for k in np.rint(mesh.coordinates / scale)
-                    .astype(np.int64)], dtype=np.int64)
-    return vals[idx]
+    rows = rows_by_position(geom, mesh.coordinates)
+    if mesh.comm.allreduce(int((rows < 0).sum())):
+        raise options.OptionError("-compare_run: the runs' meshes differ")
+    return vals[rows]
 
 
 def _difference_png(output_dir, data, t, reference):

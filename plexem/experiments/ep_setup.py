@@ -12,6 +12,7 @@
 import numpy as np
 
 from plexem import options
+from plexem.io.positions import rows_by_position
 from plexem.physics import temperature as tfields
 from plexem.physics.activation import ACTIVATION
 from plexem.physics.diffusion import DIFFUSION
@@ -60,11 +61,7 @@ def _temperature_from_file(mesh, path, field):
         if isinstance(exc, options.OptionError):
             raise
         raise options.OptionError(f"-temperature_file {path}: cannot read it ({exc})") from None
-    scale = max(1.0, float(np.abs(series.geometry).max()))
-    key = np.round(series.geometry / (1e-9 * scale)).astype(np.int64)
-    lookup = {tuple(k): i for i, k in enumerate(key)}
-    mine = np.round(mesh.coordinates / (1e-9 * scale)).astype(np.int64)
-    idx = np.array([lookup.get(tuple(k), -1) for k in mine], dtype=np.int64)
+    idx = rows_by_position(series.geometry, mesh.coordinates)
     missing = mesh.comm.allreduce(int((idx < 0).sum()))
     if missing:
         raise options.OptionError(f"-temperature_file {path}: {missing} mesh vertices are not "

@@ -23,6 +23,7 @@ import pathlib
 
 import numpy as np
 
+from plexem.io.positions import rows_by_position
 from plexem.mesh.identity import mesh_identity
 
 FORMAT = "plexem checkpoint 1"
@@ -178,19 +179,7 @@ def read_checkpoint(directory, mesh):
 
 def _match(stored, local, scale):
     """Index into ``stored`` of each row of ``local`` (same points, rounded)."""
-    def keys(x):
-        q = np.rint(np.asarray(x) / (1e-9 * scale)).astype(np.int64)
-        return q
-
-    ks, kl = keys(stored), keys(local)
-    order = np.lexsort(ks.T[::-1])
-    sk = ks[order]
-    # Lexicographic search through a structured view of the three int64 columns.
-    dtype = np.dtype([("x", np.int64), ("y", np.int64), ("z", np.int64)])
-    sv = np.ascontiguousarray(sk).view(dtype).ravel()
-    lv = np.ascontiguousarray(kl).view(dtype).ravel()
-    pos = np.searchsorted(sv, lv)
-    pos = np.minimum(pos, len(sv) - 1)
-    if len(lv) and not np.array_equal(sv[pos], lv):
+    rows = rows_by_position(stored, local, scale)
+    if (rows < 0).any():
         raise CheckpointError("the checkpoint does not hold every point of this mesh")
-    return order[pos]
+    return rows

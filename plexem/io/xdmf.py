@@ -33,6 +33,7 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
+from plexem.io.positions import rows_by_position
 from plexem.mesh.identity import mesh_identity
 
 # XDMF Center of each location, and the reverse.
@@ -159,12 +160,8 @@ def _open_h5(path, comm, mode="w"):
 
 
 def _rows_by_position(stored, points):
-    """Row of ``stored`` (n x 3) holding each of ``points`` (the same points, rounded to
-    1e-9 of the extent); ValueError if one is missing."""
-    scale = 1e-9 * max(1.0, float(np.abs(stored).max()) if len(stored) else 1.0)
-    lookup = {tuple(k): i for i, k in enumerate(np.rint(stored / scale).astype(np.int64))}
-    keys = np.rint(np.asarray(points) / scale).astype(np.int64)
-    rows = np.array([lookup.get(tuple(k), -1) for k in keys], dtype=np.int64)
+    """Row of ``stored`` holding each of ``points``; ValueError if one is missing."""
+    rows = rows_by_position(stored, points)
     if (rows < 0).any():
         raise ValueError("the file's mesh does not hold every point of this mesh")
     return rows
