@@ -11,6 +11,7 @@ from helpers import by_coordinates, petsc_options
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from plexem.experiments.mms_ring import p0_best_approximation
 from plexem.fem.assembly import Form
 from plexem.fem.codegen import specialise
 from plexem.fem.taylor import taylor_test
@@ -339,21 +340,6 @@ def test_inverting_load_cuts_steps_then_fails_clearly():
             ms.solve()
 
 
-def _p0_best_approximation(points, hexes):
-    """||p - Pi_0 p||_L2 of the exact pressure (amplitude 1) on the mesh (points, hexes):
-    the smallest L2 error any cellwise constant pressure can have there."""
-    from plexem.fem.geometry import cell_geometry
-    from plexem.fem.reference import Quadrature
-
-    quad = Quadrature(3)
-    _, detj = cell_geometry(points, hexes.astype(np.int32), quad.dphi)
-    x = np.einsum("qa,cai->cqi", quad.phi, points[hexes])
-    p = x[..., 0] ** 4 - x[..., 1] ** 4 - x[..., 2] ** 4
-    w = detj * quad.weights
-    mean = (p * w).sum(axis=1) / w.sum(axis=1)
-    return float(np.sqrt(((p - mean[:, None]) ** 2 * w).sum()))
-
-
 def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
     """The paper's first test as run/mms_ring.opts runs it (neo-Hookean at the paper's
     amplitude; u.n = u_exact.n on the curved faces by the rotated basis, the exact traction
@@ -391,7 +377,7 @@ def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
         assert identity["generator"] == ring_generator("perturbed")
         assert identity["checksum"] == coordinate_checksum(points)
         assert identity["cells"] == s["cells"][k] == len(hexes)
-        assert error_p >= _p0_best_approximation(points, hexes)
+        assert error_p >= p0_best_approximation(points, hexes)
     assert "u.n = u_exact.n" in s["boundary_conditions"]
     assert s["unstable_directions"] == [0, 0, 0]
     assert s["exact_ellipticity"]["volume_fraction_lost"] == 0.0

@@ -50,6 +50,8 @@ from plexem import options
 from plexem.experiments.common import convergence_rate, successive_rates
 from plexem.fem.assembly import Aux, Form, integrate
 from plexem.fem.codegen import specialise
+from plexem.fem.geometry import cell_geometry
+from plexem.fem.reference import Quadrature
 from plexem.io.summary import write_summary
 from plexem.mesh.build import face_centroids, label_points
 from plexem.mesh.identity import mesh_identity
@@ -401,3 +403,16 @@ def _plot(output_dir, s):
     ax.legend()
     fig.tight_layout()
     fig.savefig(f"{output_dir}/mms_ring_errors.png", dpi=120)
+
+
+def p0_best_approximation(points, hexes):
+    """||p - Pi_0 p||_L2 of the exact pressure x^4 - y^4 - z^4 (amplitude 1) on the mesh
+    (points, hexes), with 3^3 Gauss points: the smallest L2 error any cellwise constant
+    pressure can have there."""
+    quad = Quadrature(3)
+    _, detj = cell_geometry(points, np.asarray(hexes).astype(np.int32), quad.dphi)
+    x = np.einsum("qa,cai->cqi", quad.phi, points[hexes])
+    p = x[..., 0] ** 4 - x[..., 1] ** 4 - x[..., 2] ** 4
+    w = detj * quad.weights
+    mean = (p * w).sum(axis=1) / w.sum(axis=1)
+    return float(np.sqrt(((p - mean[:, None]) ** 2 * w).sum()))

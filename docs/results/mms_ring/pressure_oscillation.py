@@ -27,9 +27,7 @@ def main():
     for name, value in (("mech_load_steps", "2"), ("mech_ksp_type", "preonly"),
                         ("mech_pc_type", "lu"), ("mech_pc_factor_mat_solver_type", "mumps")):
         db.setValue(name, value)
-    from ring_meshes import p0_best_approximation
-
-    from plexem.experiments.mms_ring import errors, solve_level
+    from plexem.experiments.mms_ring import errors, p0_best_approximation, solve_level
     from plexem.physics import mechanics_mms as mms
 
     mesh = create_ring(args.size, comm=PETSc.COMM_SELF, layout=args.layout)

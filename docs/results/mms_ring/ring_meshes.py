@@ -7,24 +7,10 @@ can have on that mesh).
 
 import argparse
 
-import numpy as np
-
-from plexem.fem.geometry import cell_geometry
-from plexem.fem.reference import Quadrature
+from plexem.experiments.mms_ring import p0_best_approximation
 from plexem.mesh.identity import coordinate_checksum
 from plexem.mesh.quality import cell_quality
 from plexem.mesh.ring import RING_LAYOUTS, ring_arrays, ring_generator
-
-
-def p0_best_approximation(points, hexes):
-    """||p - Pi_0 p||_L2 for the manufactured pressure x^4 - y^4 - z^4 (3^3 Gauss points)."""
-    quad = Quadrature(3)
-    _, detj = cell_geometry(points, hexes.astype(np.int32), quad.dphi)
-    x = np.einsum("qa,cai->cqi", quad.phi, points[hexes])
-    p = x[..., 0] ** 4 - x[..., 1] ** 4 - x[..., 2] ** 4
-    w = detj * quad.weights
-    mean = (p * w).sum(axis=1) / w.sum(axis=1)
-    return float(np.sqrt(((p - mean[:, None]) ** 2 * w).sum()))
 
 
 def main():
