@@ -214,7 +214,7 @@ def run(output_dir, comm):
     def fields():
         f = ep.local_fields()
         cf = ms.cell_fields()
-        return {"v": ("vertex", f[:, 0]), "n": ("vertex", f[:, 1]), "xi": ("vertex", f[:, 2]),
+        return {**{name: ("vertex", f[:, k]) for k, name in enumerate(ep.model.states)},
                 "activation_time": ("vertex", activation.vertex_field()),
                 "T": ("vertex", temperature), "u": ("vertex", ms.displacement()),
                 "p": ("cell", ms.pressure()), "stress": ("cell", cf["stress"]),

@@ -52,6 +52,10 @@ class CoupledSolver:
         if ep.mesh is not mechanics.mesh:
             raise ValueError("the EP and the mechanics must share one mesh")
         self.ep, self.mechanics, self.prefix = ep, mechanics, prefix
+        if ep.model.active_strain_state is None:
+            raise ValueError(f"the cell model '{ep.model.name}' has no state that drives "
+                             f"the active strain")
+        self._xi = ep.model.index(ep.model.active_strain_state)
         self.every = options.get_int(prefix + "mechanics_every", 5, minimum=1)
         self.feedback = options.get_bool(prefix + "feedback", True)
         nq = ep.vspace.quadrature.points.shape[0]
@@ -105,7 +109,7 @@ class CoupledSolver:
         ms = self.mechanics
         builds = ms.preconditioner_builds
         try:
-            ms.set_activation(self.ep.local_fields()[:, 2])
+            ms.set_activation(self.ep.local_fields()[:, self._xi])
             try:
                 newton = ms.advance(t)
             except SolverDivergedError as err:
