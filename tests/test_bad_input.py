@@ -113,6 +113,17 @@ def test_unreadable_options_file():
     from helpers import ROOT
 
     user = pwd.getpwnam("nobody").pw_name if os.geteuid() == 0 else None
+    if user is not None:
+        # 'nobody' must reach the interpreter and the sources: not so in a checkout below a
+        # private directory (mktemp -d makes it 0700).
+        try:
+            reachable = subprocess.run([sys.executable, "-c", "import plexem"], cwd="/",
+                                       capture_output=True, timeout=120, user=user,
+                                       env=dict(os.environ, PYTHONPATH=ROOT)).returncode == 0
+        except PermissionError:
+            reachable = False
+        if not reachable:
+            pytest.skip(f"user 'nobody' cannot run {sys.executable} from {ROOT}")
     folder = tempfile.mkdtemp()
     try:
         os.chmod(folder, 0o755)
