@@ -88,7 +88,7 @@ CASES = [
     # 2 ms on 8 x 4 x 4 cells instead of 720 ms on 40 x 20 x 20.
     Case("slab_em", ("slab_em.opts",), ("-t_end", "2", "-mesh_box_faces", "8,4,4",
                                         "-snapshot_times", "1,2")),
-    # 2 ms on 6 x 6 x 1 cells instead of 600 ms on 30 x 30 x 3; case II compares with I.
+    # 2 ms on 6 x 6 x 1 cells instead of 600 ms on 24 x 24 x 4; cases II and III compare with I.
     Case("scroll_slab_I", ("scroll_slab_I.opts",), SCROLL := (
         "-t_end", "2", "-mesh_box_faces", "6,6,1", "-snapshot_times", "1,2")),
     Case("scroll_slab_II", ("scroll_slab_II.opts",), SCROLL, ranks=2,

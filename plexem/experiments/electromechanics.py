@@ -2,10 +2,13 @@
 part), its scroll-wave slabs (section 4.2) and the verification case run/em_verify.opts.
 
 The EP (plexem.experiments.ep_setup: temperature, stimuli, model parameters, -ep_* solver)
-and the mechanics (-mech_*: the law, its solver; boundary conditions below) on one mesh,
-advanced by plexem.solvers.coupled (-coupling_mechanics_every, -coupling_feedback).
+and the mechanics (-mech_*: the law, its solver; boundary conditions below) on one mesh, or
+the EP on that mesh refined, advanced by plexem.solvers.coupled (-coupling_mechanics_every,
+-coupling_feedback).
 
 Options besides those:
+  -coupling_ep_refine k               the EP on the mesh (-mesh_*, the mechanics') refined k
+                                      times, each hexahedron into 8 (default 0: one mesh)
   -dt (ms), -t_end (ms)               time step and final time
   -fibre_direction x,y,z              f0 (default 1,0,0); -sheet_direction x,y,z  s0 (0,1,0)
   -mech_bc_normal LABELS              u.n = 0 on these boundary labels (comma-separated)
@@ -44,10 +47,10 @@ from plexem.experiments.common import parse_points
 from plexem.experiments.ep_setup import ep_from_options, temperature_from_options
 from plexem.fem.probes import Probes
 from plexem.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
-from plexem.io.positions import rows_by_position
 from plexem.io.summary import write_summary, write_text_atomic
 from plexem.mesh.options import mesh_from_options
-from plexem.solvers.coupled import CoupledSolver
+from plexem.mesh.positions import rows_by_position
+from plexem.solvers.coupled import CoupledSolver, MechanicsOnRefinedMesh
 from plexem.solvers.ep_observables import ActivationTimes, crossing_times
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
 
@@ -189,10 +192,20 @@ def run(output_dir, comm):
         raise options.OptionError(f"-compare_run {compare}: no em.xdmf there (run that "
                                   "case first)")
 
+    ep_refine = options.get_int("coupling_ep_refine", 0, minimum=0)
+
     setup_start = time.perf_counter()
-    mesh = mesh_from_options()
-    frames = _frames(mesh)
-    ms = MechanicsSolver(mesh, frames, mechanics_conditions())
+    mechanics_mesh = mesh_from_options()
+    ms = MechanicsSolver(mechanics_mesh, _frames(mechanics_mesh), mechanics_conditions())
+    mesh = mechanics_mesh
+    if ep_refine:
+        # The EP on the mechanics mesh refined: the wave needs the finer cells (its front
+        # is a fraction of a millimetre wide), the mechanics does not.
+        from plexem.mesh.refine import refine_mesh
+
+        for _ in range(ep_refine):
+            mesh = refine_mesh(mesh, 1)
+            ms = MechanicsOnRefinedMesh(ms, mesh)
     nq = ms.space.quadrature.points.shape[0]
     identity_f = np.tile(np.eye(3).ravel(), (mesh.num_cells, nq, 1))
     ep = ep_from_options(mesh, deformation=identity_f)
@@ -277,7 +290,8 @@ def run(output_dir, comm):
                "peak_memory_mb": peak,
                "mechanics_every": coupled.every, "feedback": coupled.feedback,
                "restarted_from": {"step": step0, "time": t0} if restart else None,
-               "mesh": mesh.identity()}
+               "mesh": mesh.identity(), "ep_refine": ep_refine,
+               "mechanics_mesh": mechanics_mesh.identity()}
     if comm.rank == 0:
         write_text_atomic(os.path.join(output_dir, "probes.csv"), recorder.csv())
         if png and recorder.probes is not None:
@@ -329,10 +343,14 @@ def _restart(directory, coupled, activation, recorder, history):
     def pick(prefix, table):
         return {k[len(prefix):]: v for k, v in table.items() if k.startswith(prefix)}
 
-    coupled.ep.restore_state({"vertex": pick("ep_", ck.vertex), "data": pick("ep_", ck.data)})
     coupled.mechanics.restore_state({"vertex": pick("mech_", ck.vertex),
                                      "cell": pick("mech_", ck.cell),
                                      "data": pick("mech_", ck.data)})
+    if coupled.feedback:
+        # The EP has used the last equilibrium's F since that solve; its restore rebuilds
+        # the saved Jacobian with the F it holds, so F goes in first.
+        coupled.ep.set_deformation(coupled.mechanics.deformation_gradients())
+    coupled.ep.restore_state({"vertex": pick("ep_", ck.vertex), "data": pick("ep_", ck.data)})
     activation.restore(ck.vertex["activation_time"][:, 0],
                        float(ck.data["activation_previous_time"][0]))
     if recorder.probes is not None and len(ck.data["probe_times"]):

@@ -12,7 +12,7 @@
 import numpy as np
 
 from plexem import options
-from plexem.io.positions import rows_by_position
+from plexem.mesh.positions import rows_by_position
 from plexem.physics import temperature as tfields
 from plexem.physics.activation import ACTIVATION
 from plexem.physics.diffusion import DIFFUSION

@@ -23,8 +23,8 @@ import pathlib
 
 import numpy as np
 
-from plexem.io.positions import rows_by_position
 from plexem.mesh.identity import mesh_identity
+from plexem.mesh.positions import rows_by_position
 
 FORMAT = "plexem checkpoint 1"
 NAME = "checkpoint.h5"

@@ -1,10 +1,10 @@
 """Fibre frames read back from a file: the XDMF series that run/lv_fibres.opts writes
 (lv_fibres.xdmf, the vertex fields f0, s0, n0), on the same mesh, matched to this
-partition's vertices by position (plexem.io.positions)."""
+partition's vertices by position (plexem.mesh.positions)."""
 
 import numpy as np
 
-from plexem.io.positions import rows_by_position
+from plexem.mesh.positions import rows_by_position
 
 
 class FibreFileError(ValueError):

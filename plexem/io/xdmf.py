@@ -33,8 +33,8 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from plexem.io.positions import rows_by_position
 from plexem.mesh.identity import mesh_identity
+from plexem.mesh.positions import rows_by_position
 
 # XDMF Center of each location, and the reverse.
 _CENTERS = {"vertex": "Node", "cell": "Cell"}

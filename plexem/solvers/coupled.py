@@ -11,7 +11,10 @@ solve: the EP Jacobian is rebuilt at once, the next Newton iteration sees the ne
 feedback); the EP fields are then those of the EP alone, bit for bit.
 
 Both solvers live on one mesh, each with its own section; the coupling only moves two
-arrays (xi at the vertices, F at the Gauss points) and calls the solvers in order.  A
+arrays (xi at the vertices, F at the Gauss points) and calls the solvers in order.  Or the
+EP lives on the mechanics mesh refined (MechanicsOnRefinedMesh, the experiments'
+-coupling_ep_refine): the mechanics takes xi at its vertices, which are EP vertices, and the
+EP takes F of the coarse displacement at its own Gauss points.  A
 mechanics failure stops the run with a CouplingError naming the step, the time, the load
 history and the Newton residuals; what was written before stays (checkpoints are written
 atomically by plexem.io.checkpoint).
@@ -26,6 +29,9 @@ import time
 import numpy as np
 
 from plexem import options
+from plexem.fem.fields import gradients_at_points
+from plexem.fem.space import Field, FunctionSpace
+from plexem.mesh.transfer import RefinementTransfer
 from plexem.petsc import init
 from plexem.solvers.nonlinear import SolverDivergedError
 
@@ -37,6 +43,61 @@ STAGES = {name: PETSc.Log.Stage(name) for name in ("EP", "Mechanics", "Output")}
 class CouplingError(SolverDivergedError):
     """The mechanics failed inside the coupled time loop; the message has the step, the
     time, the load history and the residuals."""
+
+
+class MechanicsOnRefinedMesh:
+    """A MechanicsSolver on a coarse mesh seen from the EP's finer one (``fine`` =
+    plexem.mesh.refine.refine_mesh(mechanics.mesh, 1)): what CoupledSolver and the
+    experiments ask of the mechanics, with fields on the fine mesh.  xi is injected at the
+    coarse vertices; F = I + grad u of the coarse Q1 displacement at the fine Gauss points
+    (the fine Q1 interpolant of u equals it on each fine cell); u at the fine vertices is
+    that interpolant, p, the stress and J the parent cell's.  Checkpoints carry the state on
+    the fine mesh (vertex fields interpolated, cell fields the parent's) and restore it by
+    injection.  Everything else is the MechanicsSolver's own (``solver``)."""
+
+    def __init__(self, mechanics, fine):
+        self.solver = mechanics
+        self.mesh = fine
+        self.transfer = RefinementTransfer(mechanics.mesh, fine)
+        self._space = FunctionSpace(fine, [Field("displacement", "Q1", 3)],
+                                    quadrature_order=mechanics.space.quadrature.order)
+
+    def __getattr__(self, name):
+        return getattr(self.solver, name)
+
+    def set_activation(self, xi):
+        self.solver.set_activation(self.transfer.inject(np.asarray(xi).reshape(-1)))
+
+    def displacement(self):
+        return self.transfer.prolong(self.solver.displacement())
+
+    def pressure(self):
+        return self.transfer.cell_values(self.solver.pressure())
+
+    def cell_fields(self):
+        return {k: self.transfer.cell_values(v) for k, v in self.solver.cell_fields().items()}
+
+    def deformation_gradients(self):
+        lvec = self._space.create_local_vec()
+        arr = lvec.getArray()
+        offsets = self._space.field_offsets(0)
+        arr[offsets[:, None] + np.arange(3)] = self.displacement()
+        grad = gradients_at_points(self._space, arr, "displacement")
+        lvec.destroy()
+        F = grad + np.eye(3)[None, None]
+        return np.ascontiguousarray(F.reshape(F.shape[0], F.shape[1], 9))
+
+    def checkpoint_state(self):
+        state = self.solver.checkpoint_state()
+        return {"vertex": {k: self.transfer.prolong(v) for k, v in state["vertex"].items()},
+                "cell": {k: self.transfer.cell_values(v) for k, v in state["cell"].items()},
+                "data": state["data"]}
+
+    def restore_state(self, state):
+        self.solver.restore_state({
+            "vertex": {k: self.transfer.inject(v) for k, v in state["vertex"].items()},
+            "cell": {k: self.transfer.restrict_cells(v) for k, v in state["cell"].items()},
+            "data": state["data"]})
 
 
 class CoupledSolver:

@@ -48,7 +48,8 @@ Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
 Reuse.  The solver, not PETSc, counts the preconditioner's lag (PETSc's stays -1, and -2
 once when a rebuild is due), so that when it is rebuilt is part of the solver's state: a
 checkpoint (checkpoint_state) forces a rebuild at the next Newton iteration, here and
-after a restart, and the restarted run continues as the uninterrupted one, bit for bit.
+after a restart, and the restarted run continues as the uninterrupted one (to about 1e-11
+relative on the coupled runs: tests/test_refined_ep.py).
 
 Linear solves: when the PC is fieldsplit, the splits are named ``displacement`` and
 ``pressure``, and the displacement split carries the rigid-body near-null space (from the

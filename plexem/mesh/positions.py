@@ -1,5 +1,6 @@
 """Rows of one point set in another, matched by position: how what one run or partition
-wrote (checkpoints, XDMF series) is read back on another partition of the same mesh."""
+wrote (checkpoints, XDMF series) is read back on another partition of the same mesh, and how
+a mesh finds its refinement's vertices (plexem.mesh.transfer)."""
 
 import numpy as np
 
