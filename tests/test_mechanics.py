@@ -340,6 +340,31 @@ def test_inverting_load_cuts_steps_then_fails_clearly():
             ms.solve()
 
 
+def test_a_cut_step_grows_back_by_two_at_a_time():
+    """A load that needs its step cut (a follower pressure of 50 on the 2^3 cube, 8 Newton
+    iterations per attempt at most): after each converged step the next one is at most
+    twice as long, and the solve reaches the full load."""
+    mesh = _box(2)
+    bcs = _symmetry_bcs() + [BoundaryCondition("pressure", "xmax", 50.0)]
+    with petsc_options(mech_load_steps=1, mech_snes_max_it=8, mech_max_step_cuts=6):
+        ms = MechanicsSolver(mesh, _fibres(mesh), bcs, material="neo_hookean")
+        tried = []
+        update = ms._update_loads
+
+        def record(t=None):
+            tried.append(ms.load_factor)
+            update(t)
+
+        ms._update_loads = record
+        ms.solve()
+    assert tried[-1] == 1.0 and len(ms.failed_newton_iterations) >= 3
+    done = 0.0  # the last converged factor
+    for now, after in zip(tried[:-1], tried[1:]):
+        if after > now:  # ``now`` converged
+            assert after - now <= 2.0 * (now - done) * (1 + 1e-12), tried
+            done = now
+
+
 def test_ring_manufactured_solution_converges_at_first_order(tmp_path):
     """The paper's first test as run/mms_ring.opts runs it (neo-Hookean at the paper's
     amplitude; u.n = u_exact.n on the curved faces by the rotated basis, the exact traction

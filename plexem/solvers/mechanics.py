@@ -11,7 +11,8 @@ Options (under the prefix; PETSc's SNES/KSP/PC options work as usual, e.g.
                                 1e-7 is below round-off
   -mech_load_steps 1            load steps (continuation: every load, the active strain and
                                 the Dirichlet values ramp linearly to their full value)
-  -mech_max_step_cuts 6         times a failed load step is halved before giving up
+  -mech_max_step_cuts 6         times a failed load step is halved before giving up (after a
+                                success the step grows back by 2 at a time)
   -mech_predictor_order 2       advance (time loops): Newton starts from the polynomial of
                                 this degree through the last equilibria, extrapolated in
                                 time (0: from the last equilibrium)
@@ -578,7 +579,8 @@ class MechanicsSolver(NonlinearSolver):
     def solve(self, t=None, where="", predictor=None):
         """Solve for the full loads, in ``-mech_load_steps`` steps from the last solution,
         halving a step that fails (Newton divergence or an inverted element) up to
-        ``-mech_max_step_cuts`` times (a linear solve that failed with a lagged, stale
+        ``-mech_max_step_cuts`` times in a row, and doubling it again after each converged
+        one up to the next load step (a linear solve that failed with a lagged, stale
         preconditioner first resumes Newton with a fresh one: ``preconditioner_rebuilds``);
         raises SolverDivergedError naming step, factor and residual history.  Returns the
         total Newton iterations, those of failed attempts included (``newton_iterations``:
@@ -631,6 +633,11 @@ class MechanicsSolver(NonlinearSolver):
                 queue.pop(0)
                 good = self.solution.copy()
                 converged = [converged[-1], (lam, good)]
+                # After a cut the step grows back by 2 at a time: a jump to the next target
+                # from a step that needed cutting mostly fails again, at full Newton cost.
+                increment = lam - lam_prev
+                if queue and queue[0] - lam > 2.0 * increment * (1.0 + 1e-12):
+                    queue.insert(0, lam + 2.0 * increment)
                 lam_prev = lam
                 cuts = 0
             except SolverDivergedError as err:
