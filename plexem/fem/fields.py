@@ -70,6 +70,13 @@ def gradients_at_points(space, local_array, field, quadrature_order=None):
     return out
 
 
+def deformation_gradients_at_points(space, local_array, field="displacement"):
+    """F = I + grad u of Q1 displacement field ``field`` at the space's Gauss points, as the
+    EP's D(v, F) takes it: (ncells, nq, 9), row-major 3 x 3."""
+    F = gradients_at_points(space, local_array, field) + np.eye(3)[None, None]
+    return np.ascontiguousarray(F.reshape(F.shape[0], F.shape[1], 9))
+
+
 def values_at_points(space, local_array, field, quadrature_order=None):
     """(ncells, nq, ncomp) values of Q1 field ``field`` at the Gauss points."""
     geom = geometry_of(space, quadrature_order)

@@ -44,10 +44,7 @@ class RefinementTransfer:
         self.coarse, self.fine = coarse, fine
         corners = coarse.coordinates[coarse.cell_vertices]  # ncells x 8 x 3
         points = np.einsum("pk,ckd->cpd", _WEIGHTS, corners)  # ncells x 27 x 3
-        lo, hi = coarse.bounding_box()
-        scale = max(1.0, float(np.abs(np.concatenate([lo, hi])).max())) \
-            if coarse.num_vertices else 1.0
-        rows = rows_by_position(fine.coordinates, points.reshape(-1, 3), scale=scale)
+        rows = rows_by_position(fine.coordinates, points.reshape(-1, 3))
         rows = rows.reshape(coarse.num_cells, 27)
         found, first = np.unique(rows[rows >= 0], return_index=True)
         flat = np.flatnonzero((rows >= 0).ravel())[first]

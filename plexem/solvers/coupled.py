@@ -29,7 +29,7 @@ import time
 import numpy as np
 
 from plexem import options
-from plexem.fem.fields import gradients_at_points
+from plexem.fem.fields import deformation_gradients_at_points
 from plexem.fem.space import Field, FunctionSpace
 from plexem.mesh.transfer import RefinementTransfer
 from plexem.petsc import init
@@ -61,6 +61,11 @@ class MechanicsOnRefinedMesh:
         self.transfer = RefinementTransfer(mechanics.mesh, fine)
         self._space = FunctionSpace(fine, [Field("displacement", "Q1", 3)],
                                     quadrature_order=mechanics.space.quadrature.order)
+        # The fine space's local array and where each vertex's u goes in it.
+        lvec = self._space.create_local_vec()
+        self._local = np.zeros(lvec.getLocalSize())
+        lvec.destroy()
+        self._u_dofs = self._space.field_offsets(0)[:, None] + np.arange(3)
 
     def __getattr__(self, name):
         return getattr(self.solver, name)
@@ -78,14 +83,8 @@ class MechanicsOnRefinedMesh:
         return {k: self.transfer.cell_values(v) for k, v in self.solver.cell_fields().items()}
 
     def deformation_gradients(self):
-        lvec = self._space.create_local_vec()
-        arr = lvec.getArray()
-        offsets = self._space.field_offsets(0)
-        arr[offsets[:, None] + np.arange(3)] = self.displacement()
-        grad = gradients_at_points(self._space, arr, "displacement")
-        lvec.destroy()
-        F = grad + np.eye(3)[None, None]
-        return np.ascontiguousarray(F.reshape(F.shape[0], F.shape[1], 9))
+        self._local[self._u_dofs] = self.displacement()
+        return deformation_gradients_at_points(self._space, self._local)
 
     def checkpoint_state(self):
         state = self.solver.checkpoint_state()

@@ -73,7 +73,7 @@ from plexem import options
 from plexem.fem import mixed
 from plexem.fem.assembly import Aux, Form
 from plexem.fem.codegen import specialise
-from plexem.fem.fields import gradients_at_points
+from plexem.fem.fields import deformation_gradients_at_points
 from plexem.fem.space import ORDERINGS, DirichletBC, Field, FunctionSpace, NormalBC
 from plexem.petsc import (
     init,
@@ -720,9 +720,7 @@ class MechanicsSolver(NonlinearSolver):
     def deformation_gradients(self):
         """F = I + grad u at the quadrature points of every local cell, (ncells x nq x 9)
         (row-major 3 x 3), of the current solution."""
-        grad = gradients_at_points(self.space, self.local_solution(), "displacement")
-        F = grad + np.eye(3)[None, None]
-        return np.ascontiguousarray(F.reshape(F.shape[0], F.shape[1], 9))
+        return deformation_gradients_at_points(self.space, self.local_solution())
 
     # -- checkpoints ----------------------------------------------------------------------
     def checkpoint_state(self):
