@@ -343,14 +343,9 @@ def _restart(directory, coupled, activation, recorder, history):
     def pick(prefix, table):
         return {k[len(prefix):]: v for k, v in table.items() if k.startswith(prefix)}
 
-    coupled.mechanics.restore_state({"vertex": pick("mech_", ck.vertex),
-                                     "cell": pick("mech_", ck.cell),
-                                     "data": pick("mech_", ck.data)})
-    if coupled.feedback:
-        # The EP has used the last equilibrium's F since that solve; its restore rebuilds
-        # the saved Jacobian with the F it holds, so F goes in first.
-        coupled.ep.set_deformation(coupled.mechanics.deformation_gradients())
-    coupled.ep.restore_state({"vertex": pick("ep_", ck.vertex), "data": pick("ep_", ck.data)})
+    coupled.restore_state({"vertex": pick("ep_", ck.vertex), "data": pick("ep_", ck.data)},
+                          {"vertex": pick("mech_", ck.vertex), "cell": pick("mech_", ck.cell),
+                           "data": pick("mech_", ck.data)})
     activation.restore(ck.vertex["activation_time"][:, 0],
                        float(ck.data["activation_previous_time"][0]))
     if recorder.probes is not None and len(ck.data["probe_times"]):

@@ -197,6 +197,15 @@ class CoupledSolver:
         return "; ".join(f"step {e['step']} (t = {e['time']:.6g} ms): {e['newton']} Newton, "
                          f"{e['ksp']} Krylov" for e in log)
 
+    def restore_state(self, ep_state, mechanics_state):
+        """Continue from the solvers' checkpoint_state dicts: the mechanics first, then (with
+        feedback) its F into the EP, which has used it since that solve and rebuilds its saved
+        Jacobian with the F it holds, then the EP."""
+        self.mechanics.restore_state(mechanics_state)
+        if self.feedback:
+            self.ep.set_deformation(self.mechanics.deformation_gradients())
+        self.ep.restore_state(ep_state)
+
     # -- statistics -------------------------------------------------------------------------
     def statistics(self):
         """Newton and Krylov counts per mechanics solve and the time per phase."""
