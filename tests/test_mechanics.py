@@ -20,7 +20,7 @@ from plexem.physics import hyperelasticity as he
 from plexem.physics import materials
 from plexem.physics.templates import stress_kernels
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsError, MechanicsSolver
-from plexem.solvers.nonlinear import SolverDivergedError
+from plexem.solvers.nonlinear import NonlinearSolver, SolverDivergedError
 
 MATERIALS = sorted(materials.MATERIALS)
 FRAME = np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1]
@@ -363,6 +363,29 @@ def test_a_cut_step_grows_back_by_two_at_a_time():
         if after > now:  # ``now`` converged
             assert after - now <= 2.0 * (now - done) * (1 + 1e-12), tried
             done = now
+
+
+def test_a_load_the_state_cannot_pass_stops_at_the_shortest_step(monkeypatch):
+    """Newton fails at every factor >= 0.5 and converges below: the converged steps approach
+    0.5 (each success resets the count of cuts), and the solve stops with a clear error once
+    a step would be shorter than the first halved -mech_max_step_cuts times, the state at
+    the last converged factor."""
+    mesh = _box(2)
+    with petsc_options(mech_load_steps=1, mech_max_step_cuts=4):
+        ms = MechanicsSolver(mesh, _fibres(mesh), _symmetry_bcs())
+        ms.set_activation(np.full(mesh.num_vertices, -0.05))
+        solve = NonlinearSolver.solve
+
+        def wall(self, u, where=""):
+            if self.load_factor >= 0.5:
+                raise SolverDivergedError("wall")
+            return solve(self, u, where)
+
+        monkeypatch.setattr(NonlinearSolver, "solve", wall)
+        with pytest.raises(SolverDivergedError, match="shortest allowed") as err:
+            ms.solve()
+    assert 0.5 - 1.0 / 16 <= ms.load_factor < 0.5, str(err.value)
+    assert f"last converged factor {ms.load_factor:.6g}" in str(err.value)
 
 
 def test_ring_manufactured_solution_converges_at_first_order(tmp_path):

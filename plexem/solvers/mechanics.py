@@ -606,6 +606,10 @@ class MechanicsSolver(NonlinearSolver):
         self.failed_newton_iterations = []
         self.ksp_iterations = []
         queue = list(targets)
+        # No step shorter than max_step_cuts halvings of the first: a load the state cannot
+        # pass (a limit point, an element about to invert) would otherwise be approached in
+        # ever shorter converged steps, each resetting the count of cuts.
+        min_step = (targets[0] - start) * 0.5 ** self.max_step_cuts
         cuts = 0
         resume = False  # go on from the current iterate (no predictor)
         carried = 0  # Newton iterations of this step before a resume
@@ -660,13 +664,17 @@ class MechanicsSolver(NonlinearSolver):
                 good.copy(self.solution)
                 self.refresh_preconditioner()
                 cuts += 1
-                if cuts > self.max_step_cuts:
+                short = 0.5 * (lam - lam_prev) < min_step * (1.0 - 1e-12)
+                if cuts > self.max_step_cuts or short:
                     why = " (an element inverted)" if self._inverted else ""
+                    how = (f"a step of {lam - lam_prev:.3g}, the shortest allowed (the first "
+                           f"halved {self.max_step_cuts} times)" if short and
+                           cuts <= self.max_step_cuts else f"{self.max_step_cuts} step cuts")
                     self.load_factor = lam_prev
                     self._update_loads(t)
                     raise SolverDivergedError(
                         f"{self.prefix}: load step to factor {lam:.6g} failed{why} after "
-                        f"{self.max_step_cuts} step cuts (last converged factor "
+                        f"{how} (last converged factor "
                         f"{lam_prev:.6g}; that state is kept): {err}") from None
                 queue.insert(0, 0.5 * (lam_prev + lam))
         self._last_good_factor = 1.0
