@@ -52,3 +52,21 @@ def test_outputs(contraction):
     assert n == s["mechanics_solves"] + 1
     assert all(len(v) == n for v in s["series"].values())
     assert np.isfinite(s["wall_seconds_per_ms"]) and s["cells"] == 450
+
+
+def test_a_restart_continues_bit_for_bit(tmp_path):
+    """A run with checkpoints every 40 EP steps, restarted from its last one (step 80 of
+    100), ends with the same series of figures, bit for bit, and says where it started."""
+    whole, rest = tmp_path / "whole", tmp_path / "rest"
+    for out, extra in ((whole, []), (rest, ["-restart", str(whole)])):
+        r = run_plexem(["-options_file", "run/lv_37.opts", *SHORT, "-png", "0",
+                        "-checkpoint_every", "40", *extra, "-output_dir", str(out)])
+        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+    a, b = summary(whole), summary(rest)
+    assert b["restarted_from"]["step"] == 80 and a["restarted_from"] is None
+    assert b["steps"] == a["steps"] == 100
+    assert b["series"] == a["series"]
+    assert b["mechanics_solves"] == a["mechanics_solves"]
+    r = run_plexem(["-options_file", "run/lv_37.opts", *SHORT, "-lv_robin_eta_base", "0.5",
+                    "-restart", str(whole), "-output_dir", str(tmp_path / "other")])
+    assert r.returncode == 2 and "lv_robin_eta_base" in r.stderr, r.stderr[-2000:]

@@ -44,19 +44,18 @@ from mpi4py import MPI
 
 from plexem import options
 from plexem.experiments.common import parse_points
+from plexem.experiments.coupled_checkpoint import (
+    restore_coupled_checkpoint,
+    write_coupled_checkpoint,
+)
 from plexem.experiments.ep_setup import ep_from_options, temperature_from_options
 from plexem.fem.probes import Probes
-from plexem.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
 from plexem.io.summary import write_summary, write_text_atomic
 from plexem.mesh.options import mesh_from_options
 from plexem.mesh.positions import rows_by_position
 from plexem.solvers.coupled import CoupledSolver, MechanicsOnRefinedMesh
 from plexem.solvers.ep_observables import ActivationTimes, crossing_times
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
-
-# Options that may differ between a run and its restart (they do not change the results).
-RESTART_FREE = ("t_end", "restart", "output_dir", "checkpoint_every", "progress_every",
-                "options_left", "log_view", "png")
 
 
 def _frames(mesh):
@@ -163,15 +162,6 @@ def probe_figures(recorder, points, threshold):
              "v": float(now[k, 0]), "xi": float(now[k, 2]),
              "u": [float(x) for x in now[k, 3:6]], "p": float(now[k, 6])}
             for k in range(len(points))]
-
-
-def _run_options():
-    """The options of this run (name -> value), for checkpoints and the restart check."""
-    out = {}
-    for name, value in options.PETSc.Options().getAll().items():
-        if name not in RESTART_FREE and not name.endswith(("_monitor", "_view")):
-            out[name] = value
-    return out
 
 
 def run(output_dir, comm):
@@ -310,53 +300,18 @@ def run(output_dir, comm):
 
 # -- checkpoints ------------------------------------------------------------------------------
 def _checkpoint(output_dir, coupled, activation, recorder, history):
-    ep_state = coupled.ep.checkpoint_state()
-    ms_state = coupled.mechanics.checkpoint_state()
     t, rows = recorder.arrays()
-    vertex = {**{f"ep_{k}": v for k, v in ep_state["vertex"].items()},
-              **{f"mech_{k}": v for k, v in ms_state["vertex"].items()},
-              "activation_time": activation.vertex_field()}
-    cell = {f"mech_{k}": v for k, v in ms_state["cell"].items()}
-    data = {**{f"ep_{k}": v for k, v in ep_state["data"].items()},
-            **{f"mech_{k}": v for k, v in ms_state["data"].items()},
-            "probe_times": t, "probe_rows": rows,
-            "activation_previous_time": np.array([activation.last_time()])}
-    meta = {"options": _run_options(), "history": history,
-            "mechanics_log": coupled.mechanics_log, "seconds": coupled.seconds}
-    write_checkpoint(output_dir, coupled.ep.mesh, coupled.step, coupled.time, vertex, cell,
-                     data, meta)
+    write_coupled_checkpoint(output_dir, coupled, activation,
+                             data={"probe_times": t, "probe_rows": rows},
+                             meta={"history": history})
 
 
 def _restart(directory, coupled, activation, recorder, history):
-    try:
-        ck = read_checkpoint(directory, coupled.ep.mesh)
-    except CheckpointError as exc:
-        raise options.OptionError(str(exc)) from None
-    mine, theirs = _run_options(), ck.meta.get("options", {})
-    differ = sorted(k for k in set(mine) | set(theirs) if mine.get(k) != theirs.get(k))
-    if differ:
-        shown = ", ".join(f"-{k} ({theirs.get(k)!r} there, {mine.get(k)!r} here)"
-                          for k in differ[:6])
-        raise options.OptionError(f"-restart {directory}: the checkpoint was written with other "
-                                  f"options: {shown}")
-
-    def pick(prefix, table):
-        return {k[len(prefix):]: v for k, v in table.items() if k.startswith(prefix)}
-
-    coupled.restore_state({"vertex": pick("ep_", ck.vertex), "data": pick("ep_", ck.data)},
-                          {"vertex": pick("mech_", ck.vertex), "cell": pick("mech_", ck.cell),
-                           "data": pick("mech_", ck.data)})
-    activation.restore(ck.vertex["activation_time"][:, 0],
-                       float(ck.data["activation_previous_time"][0]))
+    ck = restore_coupled_checkpoint(directory, coupled, activation, "em")
     if recorder.probes is not None and len(ck.data["probe_times"]):
         recorder.times = [float(x) for x in ck.data["probe_times"]]
         recorder.rows = list(ck.data["probe_rows"])
     history.update(ck.meta.get("history", {}))
-    coupled.mechanics_log = list(ck.meta.get("mechanics_log", []))
-    coupled.seconds.update(ck.meta.get("seconds", {}))
-    if coupled.ep.mesh.comm.rank == 0:
-        print(f"[em] restarted from {directory}: step {ck.step}, t = {ck.time:g} ms",
-              flush=True)
     return ck
 
 

@@ -21,6 +21,9 @@ Options besides those:
                                         step only)
   -activation_threshold v               (default 1)
   -progress_every K, -png 1|0
+  -checkpoint_every M                   the whole state to checkpoint.h5 every M EP steps
+  -restart DIR                          continue from DIR's checkpoint (the same mesh and
+                                        options; -t_end may be larger); output to -output_dir
 Output: summary.json with, over time (``series``), t, p_N, the cavity volume
 (plexem.mesh.ellipsoid.cavity_volume), the deformed endocardial and epicardial apex, the
 base centroid, the largest displacement of a base vertex out of its plane (``base_lift``),
@@ -40,6 +43,10 @@ from mpi4py import MPI
 
 from plexem import options
 from plexem.experiments.common import ventricle_frames
+from plexem.experiments.coupled_checkpoint import (
+    restore_coupled_checkpoint,
+    write_coupled_checkpoint,
+)
 from plexem.experiments.ep_setup import ep_from_options, temperature_from_options
 from plexem.fem.probes import Probes
 from plexem.io.summary import write_summary
@@ -174,6 +181,8 @@ def run(output_dir, comm):
     output_every = options.get_int("output_every", 0, minimum=0)
     progress_every = options.get_int("progress_every", 100, minimum=0)
     png = options.get_bool("png", True)
+    checkpoint_every = options.get_int("checkpoint_every", 0, minimum=0)
+    restart = options.get_string("restart", "")
     setup_start = time.perf_counter()
     mesh = mesh_from_options(default_type="ellipsoid")
     if getattr(mesh, "shell", None) is None:
@@ -190,11 +199,20 @@ def run(output_dir, comm):
     activation = ActivationTimes(ep, threshold)
     figures = VentricleFigures(mesh)
     series = [{"time": 0.0, "pressure": pressure(0.0), **figures(ms.displacement())}]
+    solves = [0]
+    t0, step0 = 0.0, 0
+    if restart:
+        ck = restore_coupled_checkpoint(restart, coupled, activation, "lv")
+        t0, step0 = ck.time, ck.step
+        series = ck.meta["series"]
+        solves[0] = len(coupled.mechanics_log)
+    if not t_end > t0:
+        raise options.OptionError(f"-t_end {t_end:g} must exceed the start time {t0:g}")
     from plexem.io.xdmf import XDMFWriter
 
-    writer = XDMFWriter(os.path.join(output_dir, "lv.xdmf"), mesh)
+    writer = XDMFWriter(os.path.join(output_dir, "lv.xdmf"), mesh,
+                        resume_after=t0 if restart else None)
     setup_seconds = time.perf_counter() - setup_start
-    solves = [0]
 
     def fields():
         f = ep.local_fields()
@@ -204,27 +222,35 @@ def run(output_dir, comm):
                 "T": ("vertex", temperature), "u": ("vertex", ms.displacement()),
                 "p": ("cell", ms.pressure()), "J": ("cell", cf["J"])}
 
+    nsteps = int(round((t_end - t0) / dt))
+
     def observe(c, t):
         activation.update(t)
-        if c.step % c.every:
-            return False
-        solves[0] += 1
-        if solves[0] % record_every == 0:
-            series.append({"time": t, "pressure": pressure(t), **figures(ms.displacement())})
-        if output_every and solves[0] % output_every == 0:
-            writer.write(t, fields())
+        if c.step % c.every == 0:
+            solves[0] += 1
+            if solves[0] % record_every == 0:
+                series.append({"time": t, "pressure": pressure(t),
+                               **figures(ms.displacement())})
+            if output_every and solves[0] % output_every == 0:
+                writer.write(t, fields())
+        if checkpoint_every and c.step % checkpoint_every == 0:
+            write_coupled_checkpoint(output_dir, c, activation, meta={"series": series})
         if progress_every and c.step % progress_every == 0 and comm.rank == 0:
-            last = c.mechanics_log[-1]
-            s = series[-1]
-            print(f"[lv] t = {t:8.2f} ms  wall {time.perf_counter() - wall0:8.1f} s  "
-                  f"p_N {pressure(t):.3f} kPa  V {s['cavity_volume']:.3f} cm^3  mechanics "
-                  f"Newton {last['newton']}", flush=True)
+            last = c.mechanics_log[-1] if c.mechanics_log else {"newton": 0, "ksp": 0}
+            wall = time.perf_counter() - wall0
+            done = c.step - step0
+            eta = wall / max(1, done) * max(0, nsteps - done)
+            print(f"[lv] t = {t:8.2f} ms  step {c.step:7d}  wall {wall:8.1f} s  ETA "
+                  f"{eta:8.1f} s  p_N {pressure(t):.3f} kPa  V "
+                  f"{series[-1]['cavity_volume']:.3f} cm^3  mechanics Newton "
+                  f"{last['newton']} KSP {last['ksp']}", flush=True)
         return False
 
-    writer.write(0.0, fields())
+    if not restart:
+        writer.write(0.0, fields())
     wall0 = time.perf_counter()
     try:
-        t_final = coupled.run(t_end, dt, observe)
+        t_final = coupled.run(t_end, dt, observe, t0=t0, step0=step0)
         if not output_every or solves[0] % output_every:
             writer.write(t_final, fields())
     finally:
@@ -239,12 +265,13 @@ def run(output_dir, comm):
                  "min": comm.allreduce(float(done.min(initial=np.inf)), op=MPI.MIN),
                  "max": comm.allreduce(float(done.max(initial=-np.inf)), op=MPI.MAX)}
     act_stats = {k: (v if np.isfinite(v) else None) for k, v in act_stats.items()}
-    simulated = t_final
+    simulated = t_final - t0
     summary = {"experiment": "lv_electromechanics", "ranks": comm.size, "t_end": t_final,
                "dt": dt, "steps": coupled.step, "fibres": fibre_info,
                "pressure_waveform": pressure_info,
                "series": {key: [s[key] for s in series] for key in series[0]},
                "activation_time": act_stats, **coupled.statistics(),
+               "restarted_from": {"step": step0, "time": t0} if restart else None,
                "setup_seconds": setup_seconds, "wall_seconds": wall,
                "wall_seconds_per_ms": wall / simulated, "cells": mesh.num_global_cells,
                "mesh": mesh.identity()}
