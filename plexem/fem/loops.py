@@ -435,7 +435,9 @@ def _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos):
     return ghost_rows
 
 
-@numba.njit(cache=True, inline="always")
+# Not inlined: one compiled copy serves every Jacobian loop (numba compiles an inlined one
+# into each, which the first run of each law pays for).
+@numba.njit(cache=True)
 def insert_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, active, comp,
                    node, point, ke, rows, first, rep, rel, rowl, cold, colo, ia_d, ja_d, a_d,
                    ia_o, ja_o, a_o, ghost, pos):

@@ -63,15 +63,17 @@ def _stress(F, a, k, G, work):
     return ta
 
 
-# Both kernels are inlined into the loops (no call per quadrature point).
-@numba.njit(cache=True, inline="always")
+# Not inlined: each law's kernels compile once and every loop calls them (inlined, the law
+# was compiled again into the residual, Jacobian and cell-quantities loops, most of a first
+# run's start-up; the call per point costs nothing measurable: docs/benchmarks.md).
+@numba.njit(cache=True)
 def stress_residual(F, a, x, k, G, work):
     """G(u) = dPsi/dF F^T at one point (a: xi and the frame, hyperelasticity.A_*; k: the
     constants, hyperelasticity.K_*; work: WORK_SIZE numbers of scratch)."""
     _stress(F, a, k, G, work)
 
 
-@numba.njit(cache=True, inline="always")
+@numba.njit(cache=True)
 def stress_jacobian(F, a, x, k, G, dG, work):
     """G(u) and dG[i, m, k, L] = dG_im/dF_kL at one point (arguments as stress_residual)."""
     ta = _stress(F, a, k, G, work)
