@@ -26,7 +26,7 @@ kernel leaves at zero are skipped in the element matrix, which keeps vector prob
 Jacobian loops accumulate an element matrix by component blocks, ``kb[k, l, a, b]`` (test
 component k at node a, trial component l at node b; P0 components use node 0 only), and
 ``active[k, l]`` records which blocks the kernel touched in this element.  They add it to
-the matrix in one of these ways (``mode``, ``insert_element``):
+the matrix in one of these ways (``mode``, ``add_element``):
   INSERT_LOCAL  every row with MatSetValuesLocal (any matrix type; the first assembly,
                 which fixes the nonzero pattern);
   INSERT_CSR    rows owned by this rank straight into the values of an assembled AIJ
@@ -436,7 +436,7 @@ def _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos):
 
 
 # Not inlined: one compiled copy serves every Jacobian loop (numba compiles an inlined one
-# into each, which the first run of each law pays for).
+# into each, which the first run of each law pays for); add_element inlines its fast path.
 @numba.njit(cache=True)
 def insert_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, active, comp,
                    node, point, ke, rows, first, rep, rel, rowl, cold, colo, ia_d, ja_d, a_d,
@@ -468,6 +468,22 @@ def insert_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, 
         rows[i] = dofs[i] if ok else -1
     return out | mat_set_values_local(mat, ndof, rows.ctypes, ndof, dofs.ctypes, ke.ctypes,
                                       ADD_VALUES)
+
+
+@numba.njit(cache=True, inline="always")
+def add_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, active, comp, node,
+                point, ke, rows, first, rep, rel, rowl, cold, colo, ia_d, ja_d, a_d, ia_o, ja_o,
+                a_o, ghost, pos):
+    """insert_element, with its INSERT_MAP path (every assembly after the first) inlined
+    into the loop and the other modes called."""
+    if mode == INSERT_MAP:
+        if _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos):
+            ghost[out] = element
+            out += 1
+        return out
+    return insert_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, active,
+                          comp, node, point, ke, rows, first, rep, rel, rowl, cold, colo, ia_d,
+                          ja_d, a_d, ia_o, ja_o, a_o, ghost, pos)
 
 
 @numba.njit(cache=True)

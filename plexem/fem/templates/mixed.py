@@ -23,8 +23,8 @@ from plexem.fem.loops import (
     _gather,
     _jacobian_scratch,
     _point_t,
+    add_element,
     element_layout,
-    insert_element,
 )
 from plexem.slots import K_AUGMENTED, PROJECTED, formulation, jacobian_kernel, residual_kernel
 from plexem.views import row, row2, unowned
@@ -375,13 +375,13 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
             active[i, 3] = True
             active[3, i] = True
         active[3, 3] = False
-        out = insert_element(mode, mat, c, ci, out, dofs, unowned(fam), unowned(off),
-                             unowned(stride), unowned(kb), unowned(active), unowned(comp),
-                             unowned(node), unowned(point), unowned(ke), unowned(rows),
-                             unowned(first), unowned(rep), unowned(rel), unowned(rowl),
-                             unowned(cold), unowned(colo), unowned(ia_d), unowned(ja_d),
-                             unowned(a_d), unowned(ia_o), unowned(ja_o), unowned(a_o),
-                             unowned(ghost), unowned(pos))
+        out = add_element(mode, mat, c, ci, out, dofs, unowned(fam), unowned(off),
+                          unowned(stride), unowned(kb), unowned(active), unowned(comp),
+                          unowned(node), unowned(point), unowned(ke), unowned(rows),
+                          unowned(first), unowned(rep), unowned(rel), unowned(rowl),
+                          unowned(cold), unowned(colo), unowned(ia_d), unowned(ja_d),
+                          unowned(a_d), unowned(ia_o), unowned(ja_o), unowned(a_o),
+                          unowned(ghost), unowned(pos))
         if out == MISSING:
             return MISSING
     return out

@@ -28,8 +28,8 @@ from plexem.fem.loops import (
     _point,
     _position,
     _solution_t,
+    add_element,
     element_layout,
-    insert_element,
 )
 from plexem.slots import (
     boundary_functional_kernel,
@@ -121,13 +121,13 @@ def jacobian_cells_aij(cells, cell_dofs, cell_vertices, coords, uloc, fam, off, 
             jacobian_kernel(unowned(u), unowned(gu), unowned(a), unowned(ga), unowned(x),
                             unowned(consts), unowned(g0), unowned(g1), unowned(g2), unowned(g3))
             _add_blocks(kb, active, wdet[c, q], fam, tb, g0, g1, g2, g3)
-        out = insert_element(mode, mat, c, ci, out, dofs, unowned(fam), unowned(off),
-                             unowned(stride), unowned(kb), unowned(active), unowned(comp),
-                             unowned(node), unowned(point), unowned(ke), unowned(rows),
-                             unowned(first), unowned(rep), unowned(rel), unowned(rowl),
-                             unowned(cold), unowned(colo), unowned(ia_d), unowned(ja_d),
-                             unowned(a_d), unowned(ia_o), unowned(ja_o), unowned(a_o),
-                             unowned(ghost), unowned(pos))
+        out = add_element(mode, mat, c, ci, out, dofs, unowned(fam), unowned(off),
+                          unowned(stride), unowned(kb), unowned(active), unowned(comp),
+                          unowned(node), unowned(point), unowned(ke), unowned(rows),
+                          unowned(first), unowned(rep), unowned(rel), unowned(rowl),
+                          unowned(cold), unowned(colo), unowned(ia_d), unowned(ja_d),
+                          unowned(a_d), unowned(ia_o), unowned(ja_o), unowned(a_o),
+                          unowned(ghost), unowned(pos))
         if out == MISSING:
             return MISSING
     return out
@@ -221,13 +221,13 @@ def jacobian_faces_aij(fcells, lfaces, cell_dofs, cell_vertices, coords, uloc, f
                                      row2(fnormal, k, q), unowned(consts), unowned(g0),
                                      unowned(g1), unowned(g2), unowned(g3))
             _add_blocks(kb, active, fda[k, q], fam, tb, g0, g1, g2, g3)
-        out = insert_element(mode, mat, k, k, out, dofs, unowned(fam), unowned(off),
-                             unowned(stride), unowned(kb), unowned(active), unowned(comp),
-                             unowned(node), unowned(point), unowned(ke), unowned(rows),
-                             unowned(first), unowned(rep), unowned(rel), unowned(rowl),
-                             unowned(cold), unowned(colo), unowned(ia_d), unowned(ja_d),
-                             unowned(a_d), unowned(ia_o), unowned(ja_o), unowned(a_o),
-                             unowned(ghost), unowned(pos))
+        out = add_element(mode, mat, k, k, out, dofs, unowned(fam), unowned(off),
+                          unowned(stride), unowned(kb), unowned(active), unowned(comp),
+                          unowned(node), unowned(point), unowned(ke), unowned(rows),
+                          unowned(first), unowned(rep), unowned(rel), unowned(rowl),
+                          unowned(cold), unowned(colo), unowned(ia_d), unowned(ja_d),
+                          unowned(a_d), unowned(ia_o), unowned(ja_o), unowned(a_o),
+                          unowned(ghost), unowned(pos))
         if out == MISSING:
             return MISSING
     return out
