@@ -65,7 +65,8 @@ def _stress(F, a, k, G, work):
 
 # Not inlined: each law's kernels compile once and every loop calls them (inlined, the law
 # was compiled again into the residual, Jacobian and cell-quantities loops, most of a first
-# run's start-up; the call per point costs nothing measurable: docs/benchmarks.md).
+# run's start-up; the call per point costs the residual loop about 5 %, the Jacobian loop
+# nothing measurable: docs/benchmarks.md).
 @numba.njit(cache=True)
 def stress_residual(F, a, x, k, G, work):
     """G(u) = dPsi/dF F^T at one point (a: xi and the frame, hyperelasticity.A_*; k: the
