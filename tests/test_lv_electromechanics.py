@@ -70,3 +70,29 @@ def test_a_restart_continues_bit_for_bit(tmp_path):
     r = run_plexem(["-options_file", "run/lv_37.opts", *SHORT, "-lv_robin_eta_base", "0.5",
                     "-restart", str(whole), "-output_dir", str(tmp_path / "other")])
     assert r.returncode == 2 and "lv_robin_eta_base" in r.stderr, r.stderr[-2000:]
+
+
+def test_the_ep_on_a_refined_mesh_drives_the_same_mechanics(contraction, tmp_path, request):
+    """-coupling_ep_refine 1: the EP on the mechanics mesh refined once (8 times the cells,
+    nested, not snapped).  With the whole wall stimulated at once the EP state is uniform on
+    both meshes, so the mechanics sees the same activation: the same cavity volumes and long
+    axis at every record (to round-off) on the same reference geometry, the same wall
+    thickening."""
+    _, same = contraction
+    ranks = 2 if request.node.callspec.id.endswith("np2") else 1
+    out = tmp_path / "refined"
+    r = run_plexem(["-options_file", "run/lv_37.opts", *SHORT, "-png", "0",
+                    "-coupling_ep_refine", "1", "-output_dir", str(out)], ranks=ranks)
+    assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+    s = summary(out)
+    assert s["cells"] == 8 * s["mechanics_mesh"]["cells"] == 8 * same["cells"]
+    for key in ("cavity_volume", "long_axis_length"):
+        a, b = np.asarray(same["series"][key]), np.asarray(s["series"][key])
+        assert a.shape == b.shape and np.abs(a - b).max() < 1e-9 * np.abs(a).max(), key
+    # The rim's radii are also averaged over the fine rim's midpoint vertices (on the
+    # coarse chords): the thickness differs by that sampling, its relative change by
+    # about 1e-8.
+    a, b = (np.asarray(x["series"]["wall_thickening"]) for x in (same, s))
+    assert np.abs(a - b).max() < 1e-6 * np.abs(a).max()
+    assert s["series"]["cavity_volume"][-1] < 0.95 * s["series"]["cavity_volume"][0]
+    assert max(s["series"]["base_lift"]) < 1e-9

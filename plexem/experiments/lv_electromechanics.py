@@ -17,6 +17,9 @@ Options besides those:
   -lv_beats t1,t2,...                   the start of each systolic bump (ms)
   -lv_robin_eta_apex, -lv_robin_eta_base  (kPa/cm)
   -lv_record_every N                    the ventricle's figures every N-th mechanics solve
+  -coupling_ep_refine k                 the EP on the mechanics mesh refined k times (each
+                                        hexahedron into 8, not snapped: the wave needs the
+                                        finer cells, the mechanics does not); default 0
   -output_every N                       an XDMF step every N-th mechanics solve (0: the last
                                         step only)
   -activation_threshold v               (default 1)
@@ -52,8 +55,9 @@ from plexem.fem.probes import Probes
 from plexem.io.summary import write_summary
 from plexem.mesh.ellipsoid import AXES, apex_points, cavity_volume
 from plexem.mesh.options import mesh_from_options
+from plexem.mesh.refine import refine_mesh
 from plexem.physics.cavity_pressure import cavity_pressure
-from plexem.solvers.coupled import CoupledSolver
+from plexem.solvers.coupled import CoupledSolver, MechanicsOnRefinedMesh
 from plexem.solvers.ep_observables import ActivationTimes
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
 
@@ -190,10 +194,18 @@ def run(output_dir, comm):
     frames, fibre_info = ventricle_frames(mesh)
     pressure, pressure_info = _pressure_from_options()
     ms = MechanicsSolver(mesh, frames, mechanics_conditions(mesh, pressure))
+    mechanics_mesh = mesh
+    fibres = frames[:, :3]
+    for _ in range(options.get_int("coupling_ep_refine", 0, minimum=0)):
+        # The EP on the mechanics mesh refined, not snapped: nested in it, with its faceted
+        # geometry; the fibres interpolated to the new vertices.
+        mesh = refine_mesh(mesh, 1)
+        ms = MechanicsOnRefinedMesh(ms, mesh)
+        fibres = ms.transfer.prolong(fibres)
+        fibres /= np.linalg.norm(fibres, axis=1)[:, None]
     nq = ms.space.quadrature.points.shape[0]
     identity_f = np.tile(np.eye(3).ravel(), (mesh.num_cells, nq, 1))
-    ep = ep_from_options(mesh, deformation=identity_f,
-                         fibres=np.ascontiguousarray(frames[:, :3]))
+    ep = ep_from_options(mesh, deformation=identity_f, fibres=np.ascontiguousarray(fibres))
     coupled = CoupledSolver(ep, ms)
     temperature = temperature_from_options(mesh)
     activation = ActivationTimes(ep, threshold)
@@ -274,7 +286,7 @@ def run(output_dir, comm):
                "restarted_from": {"step": step0, "time": t0} if restart else None,
                "setup_seconds": setup_seconds, "wall_seconds": wall,
                "wall_seconds_per_ms": wall / simulated, "cells": mesh.num_global_cells,
-               "mesh": mesh.identity()}
+               "mesh": mesh.identity(), "mechanics_mesh": mechanics_mesh.identity()}
     write_summary(output_dir, summary, comm)
     if png and comm.rank == 0:
         _plots(output_dir, summary["series"])
