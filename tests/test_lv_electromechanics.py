@@ -35,6 +35,8 @@ def test_contraction_empties_the_cavity_and_thickens_the_wall(contraction):
     assert np.all(np.diff(thickening[late]) > 0), thickening
     assert volume[-1] < 0.95 * volume[0]
     assert thickening[-1] > 0.01
+    mid = np.asarray(series["mid_wall_thickening"])
+    assert np.all(np.diff(mid[late]) > 0) and mid[-1] > 0.01, mid
     # The helical fibres twist the base against the apical ring.
     assert abs(series["torsion_deg"][-1]) > 0.1
     # The apex moves towards the base, and the base stays in its plane.

@@ -30,11 +30,12 @@ Options besides those:
 Output: summary.json with, over time (``series``), t, p_N, the cavity volume
 (plexem.mesh.ellipsoid.cavity_volume), the deformed endocardial and epicardial apex, the
 base centroid, the largest displacement of a base vertex out of its plane (``base_lift``),
-the wall thickness in the base plane (the equator of this shell) and its
-thickening, the torsion (rotation of the base about the long axis minus that of the apical
-ring); activation times; cost per simulated ms.  lv.xdmf (+ .h5) with v, xi, activation time,
-T, u (ParaView: "Warp By Vector" with u shows the deformed configuration), p, J; PNGs of the
-volume and pressure against time and of the pressure-volume loop.
+the wall thickness in the base plane (the equator of this shell) and halfway between base
+and apex (``mid_wall_thickness``), and their thickening, the torsion (rotation of the base
+about the long axis minus that of the apical ring); activation times; cost per simulated
+ms.  lv.xdmf (+ .h5) with v, xi, activation time, T, u (ParaView: "Warp By Vector" with u
+shows the deformed configuration), p, J; PNGs of the volume and pressure against time and
+of the pressure-volume loop.
 """
 
 import math
@@ -64,11 +65,14 @@ from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
 # The apical ring of the torsion: epicardial vertices within half a cell of this fraction of
 # the height above the apex.
 APICAL_RING_HEIGHT = 0.2
+# The mid-wall bands of the second wall thickness: on each surface, the vertices within half a
+# cell of this fraction of that surface's depth below the base.
+MID_BAND_DEPTH = 0.5
 
 
 class VentricleFigures:
-    """Cavity volume, apex and base positions, wall thickness in the base plane and torsion
-    of the current displacement (collective)."""
+    """Cavity volume, apex and base positions, wall thickness in the base plane and halfway
+    down (mid_wall_thickness), and torsion of the current displacement (collective)."""
 
     def __init__(self, mesh):
         self.mesh = mesh
@@ -93,7 +97,18 @@ class VentricleFigures:
             raise options.OptionError("the ventricle mesh has no epicardial vertices at the "
                                       "apical ring's height (mesh too coarse)")
         self.centre = self._sum(x[self.rim["endo"]]) / self._count(self.rim["endo"])
-        self.thickness0 = self.wall_thickness(np.zeros_like(x))
+        self.band = {}
+        for label, depth in (("endo", shell.endo[1]), ("epi", shell.epi[1])):
+            verts = mesh.label_vertices(label)
+            verts = verts[owned[verts]]
+            level = shell.base - MID_BAND_DEPTH * (shell.base + depth)
+            self.band[label] = verts[np.abs(x[verts] @ self.k0 - level) <= 0.5 * shell.size]
+            if not self._count(self.band[label]):
+                raise options.OptionError(f"the ventricle mesh has no {label} vertices at the "
+                                          "mid-wall band's height (mesh too coarse)")
+        zero = np.zeros_like(x)
+        self.thickness0 = self.wall_thickness(zero)
+        self.mid_thickness0 = self.mid_wall_thickness(zero)
 
     def _sum(self, values):
         acc = np.asarray(values, dtype=float).sum(axis=0)  # (n x k), n may be 0
@@ -114,6 +129,18 @@ class VentricleFigures:
         for label, rim in self.rim.items():
             r = np.linalg.norm(self._in_plane(y[rim] - centre), axis=1)
             radius[label] = float(self._sum(r[:, None])[0]) / self._count(rim)
+        return radius["epi"] - radius["endo"]
+
+    def mid_wall_thickness(self, u):
+        """The mean distance from the long axis of the epicardial mid-wall band minus that
+        of the endocardial one (deformed; each band about its own centroid): the wall
+        thickness halfway between base and apex, where no boundary condition holds it."""
+        y = self.mesh.coordinates + u
+        radius = {}
+        for label, band in self.band.items():
+            centre = self._sum(y[band]) / self._count(band)
+            r = np.linalg.norm(self._in_plane(y[band] - centre), axis=1)
+            radius[label] = float(self._sum(r[:, None])[0]) / self._count(band)
         return radius["epi"] - radius["endo"]
 
     def rotation(self, verts, u):
@@ -139,6 +166,7 @@ class VentricleFigures:
         base = self.mesh.coordinates[self.base] + u[self.base]
         base_centroid = self._sum(base) / self._count(self.base)
         thickness = self.wall_thickness(u)
+        mid = self.mid_wall_thickness(u)
         lift = np.abs(u[self.base] @ self.k0).max(initial=0.0)
         return {"cavity_volume": cavity_volume(self.mesh, u),
                 "apex_endo": pos[0].tolist(), "apex_epi": pos[1].tolist(),
@@ -147,6 +175,8 @@ class VentricleFigures:
                 "base_lift": self.mesh.comm.allreduce(float(lift), op=MPI.MAX),
                 "wall_thickness": thickness,
                 "wall_thickening": thickness / self.thickness0 - 1.0,
+                "mid_wall_thickness": mid,
+                "mid_wall_thickening": mid / self.mid_thickness0 - 1.0,
                 "torsion_deg": self.rotation(self.rim["epi"], u)
                 - self.rotation(self.apical_ring, u)}
 
