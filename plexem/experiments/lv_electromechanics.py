@@ -120,28 +120,27 @@ class VentricleFigures:
     def _in_plane(self, y):
         return y - np.outer(y @ self.k0, self.k0)
 
+    def _mean_radius(self, y, verts, centre):
+        """Mean distance of the positions y[verts] from the long axis through ``centre``."""
+        r = np.linalg.norm(self._in_plane(y[verts] - centre), axis=1)
+        return float(self._sum(r[:, None])[0]) / self._count(verts)
+
     def wall_thickness(self, u):
         """Mean distance from the rim centre of the epicardial rim minus that of the
         endocardial rim, both in the base plane (deformed)."""
         y = self.mesh.coordinates + u
         centre = self._sum(y[self.rim["endo"]]) / self._count(self.rim["endo"])
-        radius = {}
-        for label, rim in self.rim.items():
-            r = np.linalg.norm(self._in_plane(y[rim] - centre), axis=1)
-            radius[label] = float(self._sum(r[:, None])[0]) / self._count(rim)
-        return radius["epi"] - radius["endo"]
+        return (self._mean_radius(y, self.rim["epi"], centre)
+                - self._mean_radius(y, self.rim["endo"], centre))
 
     def mid_wall_thickness(self, u):
         """The mean distance from the long axis of the epicardial mid-wall band minus that
         of the endocardial one (deformed; each band about its own centroid): the wall
         thickness halfway between base and apex, where no boundary condition holds it."""
         y = self.mesh.coordinates + u
-        radius = {}
-        for label, band in self.band.items():
-            centre = self._sum(y[band]) / self._count(band)
-            r = np.linalg.norm(self._in_plane(y[band] - centre), axis=1)
-            radius[label] = float(self._sum(r[:, None])[0]) / self._count(band)
-        return radius["epi"] - radius["endo"]
+        epi, endo = self.band["epi"], self.band["endo"]
+        return (self._mean_radius(y, epi, self._sum(y[epi]) / self._count(epi))
+                - self._mean_radius(y, endo, self._sum(y[endo]) / self._count(endo)))
 
     def rotation(self, verts, u):
         """Mean rotation (degrees) of ``verts`` about the long axis through their own

@@ -441,20 +441,16 @@ def _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos):
 def insert_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, active, comp,
                    node, point, ke, rows, first, rep, rel, rowl, cold, colo, ia_d, ja_d, a_d,
                    ia_o, ja_o, a_o, ghost, pos):
-    """Adds the element matrix of blocks ``kb`` (``active``) of the element ``element`` (row
-    ``maprow`` of the insertion map) as ``mode`` says (module doc) and returns the loop's
-    new ``out``: INSERT_CSR and INSERT_MAP count the elements with rows owned elsewhere,
-    listed in ``ghost``, and return MISSING for an entry outside the pattern; INSERT_LOCAL
-    and INSERT_GHOST expand the blocks into ``ke`` and or the MatSetValuesLocal error codes
-    (``rows``: scratch)."""
-    if mode == INSERT_CSR or mode == INSERT_MAP:
-        if mode == INSERT_MAP:
-            ghost_rows = _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos)
-            missing = False  # the map holds every entry
-        else:
-            ghost_rows, missing = _insert_csr(dofs, fam, off, stride, kb, active, comp, node,
-                                              point, first, rep, rel, rowl, cold, colo, ia_d,
-                                              ja_d, a_d, ia_o, ja_o, a_o)
+    """Adds the element matrix of blocks ``kb`` (``active``) of the element ``element`` as
+    ``mode`` says (module doc; INSERT_MAP is add_element's own) and returns the loop's new
+    ``out``: INSERT_CSR counts the elements with rows owned elsewhere, listed in ``ghost``,
+    and returns MISSING for an entry outside the pattern; INSERT_LOCAL and INSERT_GHOST
+    expand the blocks into ``ke`` and or the MatSetValuesLocal error codes (``rows``:
+    scratch)."""
+    if mode == INSERT_CSR:
+        ghost_rows, missing = _insert_csr(dofs, fam, off, stride, kb, active, comp, node,
+                                          point, first, rep, rel, rowl, cold, colo, ia_d, ja_d,
+                                          a_d, ia_o, ja_o, a_o)
         if missing:
             return MISSING
         if ghost_rows:
@@ -474,8 +470,9 @@ def insert_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, 
 def add_element(mode, mat, element, maprow, out, dofs, fam, off, stride, kb, active, comp, node,
                 point, ke, rows, first, rep, rel, rowl, cold, colo, ia_d, ja_d, a_d, ia_o, ja_o,
                 a_o, ghost, pos):
-    """insert_element, with its INSERT_MAP path (every assembly after the first) inlined
-    into the loop and the other modes called."""
+    """Adds the element matrix as ``mode`` says: INSERT_MAP (every assembly after the first;
+    row ``maprow`` of the insertion map ``pos``, which holds every entry) here, inlined into
+    the loop, the other modes through insert_element; returns the loop's new ``out``."""
     if mode == INSERT_MAP:
         if _insert_map(maprow, dofs, kb, active, comp, node, rowl, a_d, a_o, pos):
             ghost[out] = element
