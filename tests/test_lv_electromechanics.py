@@ -80,13 +80,19 @@ def test_the_ep_on_a_refined_mesh_drives_the_same_mechanics(contraction, tmp_pat
     both meshes, so the mechanics sees the same activation: the same cavity volumes and long
     axis at every record (to round-off) on the same reference geometry, the same wall
     thickening."""
-    _, same = contraction
     ranks = 2 if request.node.callspec.id.endswith("np2") else 1
-    out = tmp_path / "refined"
-    r = run_plexem(["-options_file", "run/lv_37.opts", *SHORT, "-png", "0",
-                    "-coupling_ep_refine", "1", "-output_dir", str(out)], ranks=ranks)
-    assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
-    s = summary(out)
+    # Newton to far below the shipped |F|_inf < 1e-7 in both runs: at that test the two
+    # EP meshes' round-off can end a mechanics solve one iteration apart (measured 1.3e-9
+    # relative in the volume once), which is not what this test is about.
+    runs = []
+    for name, extra in (("same", []), ("refined", ["-coupling_ep_refine", "1"])):
+        out = tmp_path / name
+        r = run_plexem(["-options_file", "run/lv_37.opts", *SHORT, "-png", "0",
+                        "-mech_snes_linf_atol", "1e-10", *extra, "-output_dir", str(out)],
+                       ranks=ranks)
+        assert r.returncode == 0, (r.stdout[-2000:], r.stderr[-3000:])
+        runs.append(summary(out))
+    same, s = runs
     assert s["cells"] == 8 * s["mechanics_mesh"]["cells"] == 8 * same["cells"]
     for key in ("cavity_volume", "long_axis_length"):
         a, b = np.asarray(same["series"][key]), np.asarray(s["series"][key])
