@@ -231,6 +231,21 @@ def test_label_set_on_one_rank_constrains_every_copy_of_its_vertices():
     assert (crossings > 0) == (comm.size > 1)
 
 
+def test_a_mesh_is_cut_the_same_way_whatever_was_partitioned_before():
+    """The default partitioner gives each rank the same cells of a box the second time
+    it is built in a process, after another mesh was partitioned in between."""
+
+    def cells_held(faces):
+        mesh = create_box(faces, (0, 0, 0), (1, 1, 0.25))
+        centres = mesh.coordinates[mesh.cell_vertices].mean(axis=1)
+        return sorted(map(tuple, np.round(centres, 9).tolist()))
+
+    first = cells_held((16, 16, 4))
+    for faces in [(8, 8, 2), (12, 10, 3), (16, 16, 4)]:
+        cells_held(faces)
+    assert cells_held((16, 16, 4)) == first
+
+
 def _taylor(jacobian):
     mesh = create_box((4, 4, 4))
     space = FunctionSpace(mesh, [Field("u", "Q1", 1)],

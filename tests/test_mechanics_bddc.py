@@ -8,6 +8,7 @@ import pytest
 from helpers import by_coordinates, options_from_file, petsc_options
 
 from plexem.mesh.build import create_box
+from plexem.petsc import init
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
 from plexem.solvers.nonlinear import SolverDivergedError
 
@@ -144,12 +145,13 @@ def _slab_linear_iterations(faces):
     return ms.snes.getKSP().getIterationNumber()
 
 
-def test_bddc_is_a_direct_solver_on_one_subdomain():
-    """On one rank BDDC has one subdomain: its local factorisation solves the Newton system
-    in at most 2 iterations, on the slab and on the slab refined once.  (On several ranks the
-    iterations should grow by less than 1.3x per halving of h, the theory's
-    (1 + log(H/h))^2; there the counts depend on what the process solved before, which
-    docs/benchmarks.md records, so that check is not made here.)"""
+@pytest.mark.parallel
+def test_bddc_iterations_barely_grow_under_refinement():
+    """The first Newton system of the slab, then of the slab refined once: on one rank (one
+    subdomain, a direct solver) at most 2 Krylov iterations; on several, the iterations grow
+    by less than the target's 1.3 per halving of h (the theory's (1 + log(H/h))^2)."""
     coarse = _slab_linear_iterations((8, 8, 2))
     fine = _slab_linear_iterations((16, 16, 4))
-    assert coarse <= 2 and fine <= 2, (coarse, fine)
+    if init().COMM_WORLD.getSize() == 1:
+        assert coarse <= 2 and fine <= 2, (coarse, fine)
+    assert fine <= 1.3 * coarse, (coarse, fine)

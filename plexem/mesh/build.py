@@ -3,14 +3,15 @@
 Every mesh is built serially on rank 0 (the other ranks hold an empty DMPlex), labelled
 there, then distributed by the graph partitioner the builder is given (``partitioner``;
 default: parmetis or ptscotch, whichever PETSc has).  Experiments read it from
-``-petscpartitioner_type`` (plexem.mesh.options.partitioner_from_options).
+``-petscpartitioner_type`` (plexem.mesh.options.partitioner_from_options).  A mesh is cut
+the same way whatever the process partitioned before (PT-Scotch's generator is reset).
 """
 
 import numpy as np
 
 from plexem.mesh._interpolate import interpolate_hexes
 from plexem.mesh.core import BOX_FACE_NAMES, Mesh, MeshError
-from plexem.petsc import init, plex
+from plexem.petsc import init, plex, reset_scotch_random
 from plexem.petsc.plex import stratum
 
 PETSc = init()
@@ -42,6 +43,8 @@ def distribute(dm, overlap=0, partitioner=None):
     part = dm.getPartitioner()
     part.setType(partitioner or default_partitioner())
     part.setFromOptions()
+    if part.getType() == "ptscotch":
+        reset_scotch_random()
     dm.distribute(overlap=overlap)
     return dm
 

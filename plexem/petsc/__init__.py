@@ -14,6 +14,7 @@ straight into the values of a matrix whose nonzero pattern is already fixed.
 
 import ctypes
 import functools
+import os
 import sys
 
 import numpy as np
@@ -25,6 +26,9 @@ def init(argv=None):
     """Initialise petsc4py with ``argv`` (default: sys.argv); later calls are no-ops."""
     global _initialised
     if not _initialised:
+        # Scotch (PETSc's partitioner here, MUMPS's orderings) maps with threads whose
+        # results depend on their timing; MPI ranks already fill the cores.
+        os.environ.setdefault("SCOTCH_PTHREAD_NUMBER", "1")
         import petsc4py
 
         if "petsc4py.PETSc" not in sys.modules:
@@ -35,17 +39,26 @@ def init(argv=None):
     return PETSc
 
 
-def libpetsc_path():
-    """Path of the libpetsc shared library that petsc4py loaded (read from the process map)."""
-    init()
+def _mapped_libraries(part):
+    """Paths of the shared libraries loaded in this process whose name contains ``part``."""
+    found = []
     try:
         with open("/proc/self/maps") as maps:
             for line in maps:
                 name = line.split()[-1]
-                if "libpetsc" in name and ".so" in name:
-                    return name
+                if part in os.path.basename(name) and ".so" in name and name not in found:
+                    found.append(name)
     except OSError:
         pass
+    return found
+
+
+def libpetsc_path():
+    """Path of the libpetsc shared library that petsc4py loaded (read from the process map)."""
+    init()
+    mapped = _mapped_libraries("libpetsc")
+    if mapped:
+        return mapped[0]
     import ctypes.util
 
     path = ctypes.util.find_library("petsc")
@@ -59,6 +72,18 @@ def libpetsc():
     """The libpetsc petsc4py loaded, through ctypes (opened once), for the few calls
     petsc4py does not wrap."""
     return ctypes.CDLL(libpetsc_path())
+
+
+def reset_scotch_random():
+    """Reset the pseudo-random generators of the Scotch libraries PETSc loaded, so that the
+    next PT-Scotch partition depends on its graph only.  Scotch keeps one generator per
+    process: without this, the same mesh partitioned twice in one process is cut
+    differently (a box split across x, then across y)."""
+    init()
+    for path in _mapped_libraries("scotch"):
+        lib = ctypes.CDLL(path)
+        if hasattr(lib, "SCOTCH_randomReset"):
+            lib.SCOTCH_randomReset()
 
 
 def check_error(err, what):
