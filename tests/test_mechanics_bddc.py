@@ -1,13 +1,15 @@
-"""BDDC for the mechanics (run/mech_scalable.opts, plexem.solvers.mechanics_bddc): the
-MATIS assembly equals the AIJ one, Newton takes the direct solver's iterates (cube, ring with
-curved normal conditions, a coarse ventricle under endocardial pressure), and the Krylov
-iterations per linear solve barely grow under refinement."""
+"""BDDC for the mechanics (run/mech_scalable.opts, run/mech_scalable_anchored.opts,
+plexem.solvers.mechanics_bddc): the MATIS assembly equals the AIJ one, Newton takes the
+direct solver's iterates (cube, ring with curved normal conditions, a coarse ventricle under
+endocardial pressure, a slab held by springs only), and the Krylov iterations per linear
+solve barely grow under refinement."""
 
 import numpy as np
 import pytest
 from helpers import by_coordinates, options_from_file, petsc_options
 
 from plexem.mesh.build import create_box
+from plexem.options import OptionError
 from plexem.petsc import init
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
 from plexem.solvers.nonlinear import SolverDivergedError
@@ -16,9 +18,11 @@ FRAME = np.r_[1.0, 0, 0, 0, 1, 0, 0, 0, 1]
 TIGHT = {"mech_snes_linf_atol": "1e-9", "mech_ksp_rtol": "1e-10"}
 
 
-def _scalable():
+def _scalable(path="run/mech_scalable.opts"):
+    """The options of ``path`` (run/mech_scalable.opts or a file that includes it)."""
     opts = dict(options_from_file("run/mech_newton.opts"))
     opts.update(options_from_file("run/mech_scalable.opts"))
+    opts.update(options_from_file(path))
     opts.pop("options_file")
     return opts
 
@@ -69,7 +73,21 @@ def _ventricle():
     return mesh, fibres, bcs, None
 
 
-CASES = {"cube": _cube, "ring": _ring, "ventricle": _ventricle}
+def _sprung_slab():
+    """A thin slab held by Robin springs on its whole boundary only (no subdomain floats),
+    contracting non-uniformly."""
+    mesh = create_box((8, 8, 2), (0, 0, 0), (1.0, 1.0, 0.25))
+    x = mesh.coordinates
+    xi = -0.05 * (1 + np.sin(np.pi * x[:, 0]) * np.cos(0.5 * np.pi * x[:, 1]))
+    bcs = [BoundaryCondition("robin", lab, 0.05)
+           for lab in ("xmin", "xmax", "ymin", "ymax", "zmin", "zmax")]
+    return mesh, np.tile(FRAME, (mesh.num_cells, 1)), bcs, xi
+
+
+CASES = {"cube": _cube, "ring": _ring, "ventricle": _ventricle, "sprung_slab": _sprung_slab}
+# run/mech_scalable.opts on every case; its anchored variant where no subdomain floats.
+SOLVES = [(case, "run/mech_scalable.opts") for case in sorted(CASES)] + \
+    [("sprung_slab", "run/mech_scalable_anchored.opts")]
 
 
 def _solve(case, opts):
@@ -103,14 +121,14 @@ def test_matis_assembly_equals_the_aij_one():
 
 
 @pytest.mark.parallel
-@pytest.mark.parametrize("case", sorted(CASES))
-def test_bddc_takes_the_direct_solvers_newton_iterates(case):
-    """run/mech_scalable.opts with the Krylov solve tightened to 1e-10: the same Newton
+@pytest.mark.parametrize("case,path", SOLVES)
+def test_bddc_takes_the_direct_solvers_newton_iterates(case, path):
+    """The BDDC options file with the Krylov solve tightened to 1e-10: the same Newton
     residual history as MUMPS LU at every Newton iteration (to 1e-6 relative, far above
     the linear tolerance's effect on the quadratically converging iterates until the last
     ones near round-off), the same number of Newton iterations, the same solution."""
     direct = _solve(case, dict(_direct(), **TIGHT))
-    bddc = _solve(case, dict(_scalable(), **TIGHT))
+    bddc = _solve(case, dict(_scalable(path), **TIGHT))
     assert bddc.snes.getKSP().getPC().getType() == "bddc"
     assert bddc.matrix.getType() == "is"
     assert bddc.newton_iterations == direct.newton_iterations
@@ -121,6 +139,12 @@ def test_bddc_takes_the_direct_solvers_newton_iterates(case):
     assert np.abs(ub - ud).max() < 1e-8 * max(np.abs(ud).max(), 1e-300)
     assert np.abs(pb - pd).max() < 1e-7 * max(np.abs(pd).max(), 1e-300)
     assert sum(bddc.ksp_iterations) >= sum(bddc.newton_iterations)
+
+
+def test_an_unknown_near_null_space_is_refused():
+    """-mech_bddc_near_null_space takes rigid or translations, and says so."""
+    with pytest.raises(OptionError, match="mech_bddc_near_null_space"):
+        _solve("cube", dict(_scalable(), mech_bddc_near_null_space="rotations"))
 
 
 def _slab_linear_iterations(faces):

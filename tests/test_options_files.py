@@ -46,6 +46,10 @@ CASES = [
     # 10x1x1 cells, two subdomains.
     Case("beam_mech_scalable", ("beam.opts", "mech_scalable.opts"),
          ("-mesh_box_faces", "10,1,1", "-beam_refinements", "1"), ranks=2),
+    # Its anchored variant on one subdomain (the cantilever's free end would float on two;
+    # tests/test_mechanics_bddc.py solves a slab held by springs with it on 2 ranks).
+    Case("beam_mech_scalable_anchored", ("beam.opts", "mech_scalable_anchored.opts"),
+         ("-mesh_box_faces", "10,1,1", "-beam_refinements", "1")),
     # LDL^T needs a symmetric Jacobian: the ring MMS has no follower pressure (the
     # cantilever has); neo-Hookean and 2 levels instead of 4 make it cheap.
     Case("mms_ring_cholesky", ("mms_ring.opts", "mech_cholesky.opts"),

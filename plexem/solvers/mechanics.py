@@ -279,7 +279,8 @@ class MechanicsSolver(NonlinearSolver):
             aij = self.matrix
             self.matrix = mechanics_bddc.configure(
                 self.snes, self.space, self._jacobian, (self.is_displacement, self.is_pressure),
-                [v.getArray(readonly=True) for v in self._nullspace_vecs], prefix)
+                [v.getArray(readonly=True) for v in self._nullspace_vecs], prefix,
+                self._owned_dof_coordinates())
             aij.destroy()
         # Reuse of the preconditioner over Newton iterations (-mech_snes_lag_preconditioner
         # k, with ..._persists across solves): decided here, not by PETSc's counter, so that
@@ -439,6 +440,25 @@ class MechanicsSolver(NonlinearSolver):
         arr[s.field_offsets(1)] = 3
         s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
         return gvec.getArray(readonly=True).round().astype(int)
+
+    def _owned_dof_coordinates(self):
+        """(owned dofs x 3) positions of the owned global dofs: a displacement dof's vertex,
+        a pressure dof's cell centroid."""
+        s = self.space
+        x = self.mesh.coordinates
+        centroids = x[self.mesh.cell_vertices].mean(axis=1)
+        uoff = s.field_offsets(0)[:, None] + np.arange(3)
+        poff = s.field_offsets(1)
+        lvec = s.create_local_vec()
+        gvec = s.create_global_vec()
+        out = np.empty((gvec.getLocalSize(), 3))
+        for d in range(3):
+            arr = lvec.getArray()
+            arr[uoff] = x[:, d:d + 1]
+            arr[poff] = centroids[:, d]
+            s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
+            out[:, d] = gvec.getArray(readonly=True)
+        return out
 
     def _rigid_body_modes(self, comp):
         """The owned displacement entries (comp < 3) of the 3 translations and 3 rotations,

@@ -21,6 +21,7 @@ those subdomains (PETSc checks that B^T 1_p vanishes on the subdomain's interior
 
 import numpy as np
 
+from plexem import options
 from plexem.petsc import init
 
 PETSc = init()
@@ -31,16 +32,25 @@ def is_bddc(pc):
     return pc.getType() == PETSc.PC.Type.BDDC
 
 
-def configure(snes, space, jacobian, is_fields, displacement_modes, prefix):
+def configure(snes, space, jacobian, is_fields, displacement_modes, prefix, coordinates=None):
     """Make the Jacobian of ``snes`` a MATIS of ``space`` (assembled by ``jacobian``, the
     SNES Jacobian callback) and tell its PCBDDC the fields (``is_fields``: global ISs, the
     pressure last, as the benign trick expects) and the near-null space
     (``displacement_modes``: per mode, the owned entries of the displacement dofs, in the
-    order of ``is_fields[0]``; zero on the pressure).  Returns the MATIS."""
+    order of ``is_fields[0]``, the 3 translations first; zero on the pressure), all of it
+    or its translations only (``-<prefix>bddc_near_null_space rigid|translations``: PCBDDC
+    builds its constraints from it), and the positions of the owned dofs (``coordinates``,
+    owned dofs x 3), which ``-pc_bddc_corner_selection`` uses.  Returns the MATIS."""
     mat = space.create_matrix("is")
     mat.setOptionsPrefix(prefix)
     pc = snes.getKSP().getPC()
     pc.setBDDCDofsSplitting(list(is_fields))
+    if coordinates is not None:
+        pc.setCoordinates(coordinates)
+    kept = options.get_string(prefix + "bddc_near_null_space", "rigid",
+                              choices=("rigid", "translations"))
+    if kept == "translations":
+        displacement_modes = displacement_modes[:3]
     mat.setNearNullSpace(_full_space_modes(mat, is_fields[0], displacement_modes))
     snes.setJacobian(jacobian, mat, mat)
     return mat
