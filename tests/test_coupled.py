@@ -66,6 +66,7 @@ def test_the_excited_tissue_shortens_along_the_fibres_at_constant_volume(short_r
     The mean J of every cell is 1 (the P0 constraint; Newton's last step takes it far
     below the residual test: 5e-9 measured)."""
     out, s = short_run
+    assert s["complete"] is True and s["failure"] is None
     assert s["max_displacement"] > 1e-3
     first, second, _ = s["probes"]
     for p in s["probes"]:
@@ -262,12 +263,17 @@ def test_an_output_directory_that_cannot_be_written(tmp_path):
 def test_a_mechanics_failure_stops_with_its_history_and_keeps_the_checkpoint(tmp_path):
     """One Newton iteration allowed and no step cuts: the first mechanics solve with a real
     activation fails; the run stops with status 3 naming the EP step, the time and the
-    residuals, and the checkpoint written before stays readable."""
+    residuals, after writing its summary (incomplete, with the failure) and probes, and the
+    checkpoint written before stays readable."""
     r = run_plexem([*SHORT, "-checkpoint_every", "20", "-mech_snes_max_it", "1",
                     "-mech_snes_linf_atol", "1e-12", "-mech_max_step_cuts", "0",
                     "-output_dir", str(tmp_path)])
     assert r.returncode == 3, r.stdout[-2000:] + r.stderr[-2000:]
     assert "mechanics failed after EP step" in r.stderr and "ms" in r.stderr
+    s = summary(tmp_path)
+    assert s["complete"] is False and s["failure"]["message"] in r.stderr
+    assert f"after EP step {s['failure']['step']}," in s["failure"]["message"]
+    assert s["t_end"] < s["failure"]["time"] and (tmp_path / "probes.csv").exists()
     from plexem.io.checkpoint import read_checkpoint
     from plexem.mesh.build import create_box
 

@@ -54,6 +54,27 @@ def test_outputs(contraction):
     assert n == s["mechanics_solves"] + 1
     assert all(len(v) == n for v in s["series"].values())
     assert np.isfinite(s["wall_seconds_per_ms"]) and s["cells"] == 450
+    assert s["complete"] is True and s["failure"] is None
+
+
+def test_a_run_stopped_by_a_failure_keeps_its_summary_and_plots(tmp_path):
+    """Newton capped at 2 iterations and no step cut: a mechanics solve fails mid-run; the
+    run ends with the error (naming its EP step and time), after writing its summary.json
+    (incomplete, the failure, the series to the last record) and its plots."""
+    out = tmp_path / "failed"
+    r = run_plexem(["-options_file", "run/lv_37.opts", *SHORT, "-mech_snes_max_it", "2",
+                    "-mech_max_step_cuts", "0", "-output_dir", str(out)])
+    assert r.returncode != 0
+    s = summary(out)
+    assert s["complete"] is False
+    failure = s["failure"]
+    assert failure["step"] > 5 and failure["message"] in r.stderr + r.stdout
+    assert f"mechanics failed after EP step {failure['step']}," in failure["message"]
+    assert np.isclose(failure["time"], failure["step"] * s["dt"])
+    t = s["series"]["time"]
+    assert len(t) >= 2 and t[-1] < failure["time"] and s["t_end"] < failure["time"]
+    for name in ("lv.xdmf", "volume_pressure.png", "pv_loop.png"):
+        assert (out / name).exists(), name
 
 
 def test_a_restart_continues_bit_for_bit(tmp_path):

@@ -32,7 +32,10 @@ for ParaView's "Warp By Vector", p, the Kirchhoff stress and J per cell), probes
 summary.json (``t_end``, ``steps``, ``norm_v`` = sqrt of the sum of v^2 over the vertices,
 ``norm_u`` = the same over the three components of u, ``max_displacement`` = the largest
 |u| at a vertex, ``probes``, ``history``, J's range, Newton and Krylov statistics, seconds
-per phase, the mesh), snapshots_<field>.png and probes.png, checkpoint.h5.
+per phase, the mesh), snapshots_<field>.png and probes.png, checkpoint.h5.  A run that a
+solver failure stops still writes its summary (``complete`` false, ``failure`` with the
+step, time and message; the figures of the last state), probes.csv and probes.png, then
+ends with the error.
 """
 
 import math
@@ -56,6 +59,7 @@ from plexem.mesh.positions import rows_by_position
 from plexem.solvers.coupled import CoupledSolver, MechanicsOnRefinedMesh
 from plexem.solvers.ep_observables import ActivationTimes, crossing_times
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
+from plexem.solvers.nonlinear import SolverDivergedError
 
 
 def _frames(mesh):
@@ -229,7 +233,10 @@ def run(output_dir, comm):
                 "p": ("cell", ms.pressure()), "stress": ("cell", cf["stress"]),
                 "J": ("cell", cf["J"])}
 
+    reached = [t0]  # the time of the last EP step done
+
     def observe(c, t):
+        reached[0] = t
         activation.update(t)
         recorder.record(t)
         step = c.step
@@ -260,8 +267,13 @@ def run(output_dir, comm):
         activation.update(0.0)
         recorder.record(0.0)
         writer.write(0.0, fields())
+    failure = None
     try:
         t_final = coupled.run(t_end, dt, observe, t0=t0, step0=step0)
+    except SolverDivergedError as err:
+        # A run that stops keeps what it computed: summary, probes and plots to the last
+        # step, marked incomplete, before the error ends it.
+        failure, t_final = err, reached[0]
     finally:
         writer.close()
     wall = time.perf_counter() - wall0
@@ -280,15 +292,21 @@ def run(output_dir, comm):
                "peak_memory_mb": peak,
                "mechanics_every": coupled.every, "feedback": coupled.feedback,
                "restarted_from": {"step": step0, "time": t0} if restart else None,
+               "complete": failure is None,
+               "failure": None if failure is None else {
+                   "step": coupled.step, "time": t0 + (coupled.step - step0) * dt,
+                   "message": str(failure)},
                "mesh": mesh.identity(), "ep_refine": ep_refine,
                "mechanics_mesh": mechanics_mesh.identity()}
     if comm.rank == 0:
         write_text_atomic(os.path.join(output_dir, "probes.csv"), recorder.csv())
         if png and recorder.probes is not None:
             _probe_png(output_dir, recorder, points)
-    if compare:
+    if compare and failure is None:
         summary["difference"] = _compare(output_dir, compare, mesh, snapshot_times, png)
     write_summary(output_dir, summary, comm)
+    if failure is not None:
+        raise failure
     if comm.rank == 0:
         print(f"[em] {coupled.step} steps to t = {t_final:g} ms in {wall:.1f} s (EP "
               f"{summary['ep_seconds']:.1f} s, mechanics {summary['mechanics_seconds']:.1f} s "

@@ -35,7 +35,9 @@ and apex (``mid_wall_thickness``), and their thickening, the torsion (rotation o
 about the long axis minus that of the apical ring); activation times; cost per simulated
 ms.  lv.xdmf (+ .h5) with v, xi, activation time, T, u (ParaView: "Warp By Vector" with u
 shows the deformed configuration), p, J; PNGs of the volume and pressure against time and
-of the pressure-volume loop.
+of the pressure-volume loop.  A run that a solver failure stops still writes its summary
+(``complete`` false, ``failure`` with the step, time and message; the series to the last
+record), its plots and its fields to the last output, then ends with the error.
 """
 
 import math
@@ -61,6 +63,7 @@ from plexem.physics.cavity_pressure import cavity_pressure
 from plexem.solvers.coupled import CoupledSolver, MechanicsOnRefinedMesh
 from plexem.solvers.ep_observables import ActivationTimes
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
+from plexem.solvers.nonlinear import SolverDivergedError
 
 # The apical ring of the torsion: epicardial vertices within half a cell of this fraction of
 # the height above the apex.
@@ -264,8 +267,10 @@ def run(output_dir, comm):
                 "p": ("cell", ms.pressure()), "J": ("cell", cf["J"])}
 
     nsteps = int(round((t_end - t0) / dt))
+    reached = [t0]  # the time of the last EP step done
 
     def observe(c, t):
+        reached[0] = t
         activation.update(t)
         if c.step % c.every == 0:
             solves[0] += 1
@@ -290,9 +295,15 @@ def run(output_dir, comm):
     if not restart:
         writer.write(0.0, fields())
     wall0 = time.perf_counter()
+    failure = None
     try:
-        t_final = coupled.run(t_end, dt, observe, t0=t0, step0=step0)
-        if not output_every or solves[0] % output_every:
+        try:
+            t_final = coupled.run(t_end, dt, observe, t0=t0, step0=step0)
+        except SolverDivergedError as err:
+            # A run that stops keeps what it computed: its summary and plots up to the last
+            # record, marked incomplete, before the error ends it.
+            failure, t_final = err, reached[0]
+        if failure is None and (not output_every or solves[0] % output_every):
             writer.write(t_final, fields())
     finally:
         writer.close()
@@ -314,11 +325,18 @@ def run(output_dir, comm):
                "activation_time": act_stats, **coupled.statistics(),
                "restarted_from": {"step": step0, "time": t0} if restart else None,
                "setup_seconds": setup_seconds, "wall_seconds": wall,
-               "wall_seconds_per_ms": wall / simulated, "cells": mesh.num_global_cells,
+               "wall_seconds_per_ms": wall / simulated if simulated > 0 else None,
+               "complete": failure is None,
+               "failure": None if failure is None else {
+                   "step": coupled.step, "time": t0 + (coupled.step - step0) * dt,
+                   "message": str(failure)},
+               "cells": mesh.num_global_cells,
                "mesh": mesh.identity(), "mechanics_mesh": mechanics_mesh.identity()}
     write_summary(output_dir, summary, comm)
     if png and comm.rank == 0:
         _plots(output_dir, summary["series"])
+    if failure is not None:
+        raise failure
     if comm.rank == 0:
         v = summary["series"]["cavity_volume"]
         print(f"[lv] {coupled.step} steps to t = {t_final:g} ms in {wall:.1f} s "
