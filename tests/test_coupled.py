@@ -282,7 +282,6 @@ def test_a_mechanics_failure_stops_with_its_history_and_keeps_the_checkpoint(tmp
     assert ck.step % 20 == 0 and ck.step > 0
 
 
-@pytest.mark.parallel
 def _advance_case():
     """The em_verify box for the mechanics' time loop alone: mesh, fibre frames, u.n = 0 on
     three faces, the x coordinates and em_verify's mechanics options."""
@@ -296,6 +295,7 @@ def _advance_case():
     return mesh, frames, bcs, x, opts
 
 
+@pytest.mark.parallel
 def test_advance_is_a_small_step_from_the_last_equilibrium():
     """The mechanics' time loop: each solve starts from the time extrapolation of the last
     equilibria, so a steadily growing activation needs fewer Newton iterations once there
