@@ -1,5 +1,7 @@
 """Checkpoint and restart of a coupled run (plexem.solvers.coupled) for the experiments that
-drive one (plexem.experiments.electromechanics, plexem.experiments.lv_electromechanics).
+drive one (plexem.experiments.electromechanics, plexem.experiments.lv_electromechanics), and
+its time loop with a solver failure caught (run_to_end_or_failure, completion), so that such
+a run still writes its summary before the error ends it.
 
 A checkpoint holds the EP's and the mechanics' checkpoint_state (``ep_*``, ``mech_*``), the
 activation times, the coupled solver's log and seconds, the run's options (all but
@@ -12,10 +14,35 @@ import numpy as np
 
 from plexem import options
 from plexem.io.checkpoint import CheckpointError, read_checkpoint, write_checkpoint
+from plexem.solvers.nonlinear import SolverDivergedError
 
 # Options that may differ between a run and its restart (they do not change the results).
 RESTART_FREE = ("t_end", "restart", "output_dir", "checkpoint_every", "progress_every",
                 "options_left", "log_view", "png")
+
+
+def run_to_end_or_failure(coupled, t_end, dt, observe, t0, step0):
+    """coupled.run from (t0, step0) to t_end with ``observe``; returns (the final time,
+    None), or, when a solver diverges, (the time of the last EP step observed, the
+    SolverDivergedError)."""
+    reached = [t0]
+
+    def watched(c, t):
+        reached[0] = t
+        return observe(c, t)
+
+    try:
+        return coupled.run(t_end, dt, watched, t0=t0, step0=step0), None
+    except SolverDivergedError as err:
+        return reached[0], err
+
+
+def completion(coupled, failure):
+    """The summary's ``complete`` and ``failure`` (the failed EP step, its time and the
+    message) after run_to_end_or_failure."""
+    return {"complete": failure is None,
+            "failure": None if failure is None else {
+                "step": coupled.step, "time": coupled.time, "message": str(failure)}}
 
 
 def run_options():

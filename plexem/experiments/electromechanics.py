@@ -48,7 +48,9 @@ from mpi4py import MPI
 from plexem import options
 from plexem.experiments.common import parse_points
 from plexem.experiments.coupled_checkpoint import (
+    completion,
     restore_coupled_checkpoint,
+    run_to_end_or_failure,
     write_coupled_checkpoint,
 )
 from plexem.experiments.ep_setup import ep_from_options, temperature_from_options
@@ -59,7 +61,6 @@ from plexem.mesh.positions import rows_by_position
 from plexem.solvers.coupled import CoupledSolver, MechanicsOnRefinedMesh
 from plexem.solvers.ep_observables import ActivationTimes, crossing_times
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
-from plexem.solvers.nonlinear import SolverDivergedError
 
 
 def _frames(mesh):
@@ -233,10 +234,7 @@ def run(output_dir, comm):
                 "p": ("cell", ms.pressure()), "stress": ("cell", cf["stress"]),
                 "J": ("cell", cf["J"])}
 
-    reached = [t0]  # the time of the last EP step done
-
     def observe(c, t):
-        reached[0] = t
         activation.update(t)
         recorder.record(t)
         step = c.step
@@ -267,13 +265,10 @@ def run(output_dir, comm):
         activation.update(0.0)
         recorder.record(0.0)
         writer.write(0.0, fields())
-    failure = None
     try:
-        t_final = coupled.run(t_end, dt, observe, t0=t0, step0=step0)
-    except SolverDivergedError as err:
-        # A run that stops keeps what it computed: summary, probes and plots to the last
-        # step, marked incomplete, before the error ends it.
-        failure, t_final = err, reached[0]
+        # A run that a solver failure stops keeps what it computed: summary, probes and
+        # plots to the last step, marked incomplete, before the error ends it.
+        t_final, failure = run_to_end_or_failure(coupled, t_end, dt, observe, t0, step0)
     finally:
         writer.close()
     wall = time.perf_counter() - wall0
@@ -292,10 +287,7 @@ def run(output_dir, comm):
                "peak_memory_mb": peak,
                "mechanics_every": coupled.every, "feedback": coupled.feedback,
                "restarted_from": {"step": step0, "time": t0} if restart else None,
-               "complete": failure is None,
-               "failure": None if failure is None else {
-                   "step": coupled.step, "time": t0 + (coupled.step - step0) * dt,
-                   "message": str(failure)},
+               **completion(coupled, failure),
                "mesh": mesh.identity(), "ep_refine": ep_refine,
                "mechanics_mesh": mechanics_mesh.identity()}
     if comm.rank == 0:

@@ -50,7 +50,9 @@ from mpi4py import MPI
 from plexem import options
 from plexem.experiments.common import ventricle_frames
 from plexem.experiments.coupled_checkpoint import (
+    completion,
     restore_coupled_checkpoint,
+    run_to_end_or_failure,
     write_coupled_checkpoint,
 )
 from plexem.experiments.ep_setup import ep_from_options, temperature_from_options
@@ -63,7 +65,6 @@ from plexem.physics.cavity_pressure import cavity_pressure
 from plexem.solvers.coupled import CoupledSolver, MechanicsOnRefinedMesh
 from plexem.solvers.ep_observables import ActivationTimes
 from plexem.solvers.mechanics import BoundaryCondition, MechanicsSolver
-from plexem.solvers.nonlinear import SolverDivergedError
 
 # The apical ring of the torsion: epicardial vertices within half a cell of this fraction of
 # the height above the apex.
@@ -267,10 +268,8 @@ def run(output_dir, comm):
                 "p": ("cell", ms.pressure()), "J": ("cell", cf["J"])}
 
     nsteps = int(round((t_end - t0) / dt))
-    reached = [t0]  # the time of the last EP step done
 
     def observe(c, t):
-        reached[0] = t
         activation.update(t)
         if c.step % c.every == 0:
             solves[0] += 1
@@ -295,14 +294,10 @@ def run(output_dir, comm):
     if not restart:
         writer.write(0.0, fields())
     wall0 = time.perf_counter()
-    failure = None
     try:
-        try:
-            t_final = coupled.run(t_end, dt, observe, t0=t0, step0=step0)
-        except SolverDivergedError as err:
-            # A run that stops keeps what it computed: its summary and plots up to the last
-            # record, marked incomplete, before the error ends it.
-            failure, t_final = err, reached[0]
+        # A run that a solver failure stops keeps what it computed: its summary and plots up
+        # to the last record, marked incomplete, before the error ends it.
+        t_final, failure = run_to_end_or_failure(coupled, t_end, dt, observe, t0, step0)
         if failure is None and (not output_every or solves[0] % output_every):
             writer.write(t_final, fields())
     finally:
@@ -326,11 +321,7 @@ def run(output_dir, comm):
                "restarted_from": {"step": step0, "time": t0} if restart else None,
                "setup_seconds": setup_seconds, "wall_seconds": wall,
                "wall_seconds_per_ms": wall / simulated if simulated > 0 else None,
-               "complete": failure is None,
-               "failure": None if failure is None else {
-                   "step": coupled.step, "time": t0 + (coupled.step - step0) * dt,
-                   "message": str(failure)},
-               "cells": mesh.num_global_cells,
+               **completion(coupled, failure), "cells": mesh.num_global_cells,
                "mesh": mesh.identity(), "mechanics_mesh": mechanics_mesh.identity()}
     write_summary(output_dir, summary, comm)
     if png and comm.rank == 0:

@@ -429,36 +429,31 @@ class MechanicsSolver(NonlinearSolver):
             self.aux.nodal[:, 0] = self._xi_aux[:, 0]
         self.space.update_dirichlet()
 
-    def _owned_field_marks(self):
-        """The component index of each owned global dof (0..2 displacement, in the frame
-        of a rotated vertex; 3 pressure)."""
+    def _owned_values(self, displacement, pressure):
+        """The owned global entries of a local Vec holding ``displacement`` (per vertex, 3
+        components, or anything that broadcasts to that) and ``pressure`` (per cell), as
+        the dofs carry them (no change of frame)."""
         s = self.space
         lvec = s.create_local_vec()
         gvec = s.create_global_vec()
         arr = lvec.getArray()
-        arr[s.field_offsets(0)[:, None] + np.arange(3)] = np.arange(3)[None, :]
-        arr[s.field_offsets(1)] = 3
+        arr[s.field_offsets(0)[:, None] + np.arange(3)] = displacement
+        arr[s.field_offsets(1)] = pressure
         s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
-        return gvec.getArray(readonly=True).round().astype(int)
+        return gvec.getArray(readonly=True).copy()
+
+    def _owned_field_marks(self):
+        """The component index of each owned global dof (0..2 displacement, in the frame
+        of a rotated vertex; 3 pressure)."""
+        return self._owned_values(np.arange(3)[None, :], 3).round().astype(int)
 
     def _owned_dof_coordinates(self):
         """(owned dofs x 3) positions of the owned global dofs: a displacement dof's vertex,
         a pressure dof's cell centroid."""
-        s = self.space
         x = self.mesh.coordinates
         centroids = x[self.mesh.cell_vertices].mean(axis=1)
-        uoff = s.field_offsets(0)[:, None] + np.arange(3)
-        poff = s.field_offsets(1)
-        lvec = s.create_local_vec()
-        gvec = s.create_global_vec()
-        out = np.empty((gvec.getLocalSize(), 3))
-        for d in range(3):
-            arr = lvec.getArray()
-            arr[uoff] = x[:, d:d + 1]
-            arr[poff] = centroids[:, d]
-            s.dm.localToGlobal(lvec, gvec, addv=PETSc.InsertMode.INSERT_VALUES)
-            out[:, d] = gvec.getArray(readonly=True)
-        return out
+        return np.stack([self._owned_values(x[:, d:d + 1], centroids[:, d])
+                         for d in range(3)], axis=1)
 
     def _rigid_body_modes(self, comp):
         """The owned displacement entries (comp < 3) of the 3 translations and 3 rotations,

@@ -32,7 +32,7 @@ def is_bddc(pc):
     return pc.getType() == PETSc.PC.Type.BDDC
 
 
-def configure(snes, space, jacobian, is_fields, displacement_modes, prefix, coordinates=None):
+def configure(snes, space, jacobian, is_fields, displacement_modes, prefix, coordinates):
     """Make the Jacobian of ``snes`` a MATIS of ``space`` (assembled by ``jacobian``, the
     SNES Jacobian callback) and tell its PCBDDC the fields (``is_fields``: global ISs, the
     pressure last, as the benign trick expects) and the near-null space
@@ -45,8 +45,7 @@ def configure(snes, space, jacobian, is_fields, displacement_modes, prefix, coor
     mat.setOptionsPrefix(prefix)
     pc = snes.getKSP().getPC()
     pc.setBDDCDofsSplitting(list(is_fields))
-    if coordinates is not None:
-        pc.setCoordinates(coordinates)
+    pc.setCoordinates(coordinates)
     kept = options.get_string(prefix + "bddc_near_null_space", "rigid",
                               choices=("rigid", "translations"))
     if kept == "translations":
