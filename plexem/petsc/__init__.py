@@ -76,9 +76,10 @@ def libpetsc():
 
 def reset_scotch_random():
     """Reset the pseudo-random generators of the Scotch libraries PETSc loaded, so that the
-    next PT-Scotch partition depends on its graph only.  Scotch keeps one generator per
-    process: without this, the same mesh partitioned twice in one process is cut
-    differently (a box split across x, then across y)."""
+    next PT-Scotch partition depends on its graph only, provided Scotch runs one thread
+    (init sets SCOTCH_PTHREAD_NUMBER=1).  Scotch keeps one generator per process: without
+    the reset, the same mesh partitioned twice in one process is cut differently (a box
+    split across x, then across y); without the single thread, too."""
     init()
     for path in _mapped_libraries("scotch"):
         lib = ctypes.CDLL(path)
